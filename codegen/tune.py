@@ -1,0 +1,187 @@
+"""Offline choices made at generation time: ρ (per row group) and the soft-penalty weight.
+
+The choice runs the ADMM on sampled QPs (deterministic seed, so generation stays
+byte-reproducible).  For speed it uses :func:`admm_dense`, the same iteration written with
+the dense condensed matrices (K⁻¹, Γ, P); a test checks it against the Riccati reference.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .admm import AdmmSettings, adapt_level, rho_ladder
+from .condense import CondensedQP, MpcProblem
+
+
+@dataclass(frozen=True)
+class QpInstance:
+    x0: np.ndarray       # deviation state
+    ref: np.ndarray      # deviation reference, H×nx
+
+
+def sample_instances(prob: MpcProblem, count: int, seed: int) -> list[QpInstance]:
+    """The `mpcgen check` distribution: states uniform within 50 % of the state bounds; a set-point
+    reference constant over the horizon, its first half of the states (the angles, for the
+    attitude model) uniform within 25 % of their bounds and the rest (rates) zero.  On the
+    pruning robot nearly every such QP has active bounds (the yaw authority is small), so the
+    samples test the constrained solver, not only the unconstrained shortcut."""
+    rng = np.random.default_rng(seed)
+    out = []
+    half = prob.nx // 2
+    for _ in range(count):
+        x0 = rng.uniform(0.5 * prob.x_min, 0.5 * prob.x_max)
+        r = np.zeros(prob.nx)
+        r[:half] = rng.uniform(0.25 * prob.x_min[:half], 0.25 * prob.x_max[:half])
+        out.append(QpInstance(x0=x0, ref=np.tile(r, (prob.horizon, 1))))
+    return out
+
+
+def ladder_inverses(qp: CondensedQP, settings: AdmmSettings) -> list[np.ndarray]:
+    """K⁻¹ for every ρ level (dense; offline use only)."""
+    prob = qp.prob
+    out = []
+    for f in rho_ladder(settings):
+        rho = row_rho(prob, settings, f)
+        out.append(np.linalg.inv(qp.P + settings.sigma * np.eye(prob.n) + qp.C.T @ (rho[:, None] * qp.C)))
+    return out
+
+
+def row_rho(prob: MpcProblem, settings: AdmmSettings, factor: float) -> np.ndarray:
+    return np.concatenate([np.full(prob.n, settings.rho_input * factor),
+                           np.full(prob.nx * prob.horizon, settings.rho_state * factor)])
+
+
+def admm_dense(qp: CondensedQP, settings: AdmmSettings, q: np.ndarray, l: np.ndarray, u: np.ndarray,
+               Kinvs: list[np.ndarray] | None = None, x: np.ndarray | None = None,
+               y: np.ndarray | None = None, level: int | None = None):
+    """ADMM (the algorithm of :mod:`codegen.admm`, ρ ladder included) with dense matrices,
+    from (x, y, level) or cold.  Returns (x, iterations, converged, y, level)."""
+    prob = qp.prob
+    n = prob.n
+    C, P = qp.C, qp.P
+    Kinvs = ladder_inverses(qp, settings) if Kinvs is None else Kinvs
+    factors = rho_ladder(settings)
+    level = settings.rho_levels // 2 if level is None else level
+    a, w = settings.alpha, settings.soft_weight
+    x = np.zeros(n) if x is None else x
+    z = np.clip(C @ x, l, u)
+    y = np.zeros(C.shape[0]) if y is None else y
+    soft = np.arange(z.size) >= n
+    for it in range(1, settings.max_iter + 1):
+        rho = row_rho(prob, settings, factors[level])
+        xt = Kinvs[level] @ (settings.sigma * x - q + C.T @ (rho * z - y))
+        Cxt = C @ xt
+        x = a * xt + (1 - a) * x
+        v = a * Cxt + (1 - a) * z
+        t = v + y / rho
+        step = w / rho
+        zs = np.where(t > u, np.maximum(u, t - step), np.where(t < l, np.minimum(l, t + step), t))
+        zn = np.where(soft, zs, np.clip(t, l, u))
+        y = y + rho * (v - zn)
+        z = zn
+        if it % settings.check_interval == 0 or it == settings.max_iter:
+            Cx, Px, Cty = C @ x, P @ x, C.T @ y
+            prim = np.abs(Cx - z).max()
+            dual = np.abs(Px + q + Cty).max()
+            pscale = max(np.abs(Cx).max(), np.abs(z).max())
+            dscale = max(np.abs(Px).max(), np.abs(Cty).max(), np.abs(q).max())
+            if prim <= settings.eps_abs + settings.eps_rel * pscale and dual <= settings.eps_abs + settings.eps_rel * dscale:
+                return x, it, True, y, level
+            if it % settings.adapt_interval == 0:
+                level = adapt_level(level, settings.rho_levels, prim, pscale, dual, dscale)
+    return x, settings.max_iter, False, y, level
+
+
+RHO_INPUT_GRID = (3e-2, 1e-1, 3e-1)
+RHO_STATE_GRID = (30.0, 100.0, 300.0, 1000.0)
+ACCURACY_TARGET = 2e-3   # N: worst ‖U − U*‖∞ a ρ choice may give on the tuning QPs
+
+
+@dataclass(frozen=True)
+class RhoChoice:
+    rho_input: float
+    rho_state: float
+    max_iterations: int
+    mean_iterations: float
+    samples: int
+    note: tuple[str, ...]
+
+
+def constrained_samples(qp: CondensedQP, count: int, seed: int):
+    """Cold QPs from :func:`sample_instances` whose unconstrained optimum violates a bound,
+    with their exact solution (OSQP, eps 1e-10, polished): [(q, l, u, U*)]."""
+    import osqp  # noqa: PLC0415 -- offline only
+    import scipy.sparse as sps  # noqa: PLC0415
+    prob = qp.prob
+    Pinv = np.linalg.inv(qp.P)
+    out = []
+    solver = None
+    for inst in sample_instances(prob, 4 * count, seed):
+        q, l, u = qp.vectors(inst.x0, inst.ref)
+        CU = qp.C @ (-Pinv @ q)
+        if np.all(CU >= l) and np.all(CU <= u):
+            continue
+        if solver is None:
+            solver = osqp.OSQP()
+            solver.setup(sps.csc_matrix(np.triu(qp.P)), q, sps.csc_matrix(qp.C), l, u, eps_abs=1e-10,
+                         eps_rel=1e-10, max_iter=200000, polishing=True, verbose=False)
+        else:
+            solver.update(q=q, l=l, u=u)
+        res = solver.solve()
+        if res.info.status != "solved":
+            continue
+        out.append((q, l, u, res.x))
+        if len(out) == count:
+            break
+    return out
+
+
+def choose_rho(qp: CondensedQP, base: AdmmSettings, samples: int = 10, seed: int = 2,
+               accuracy: float = ACCURACY_TARGET) -> RhoChoice:
+    """Grid search over the base (ρ_input, ρ_state) of the ladder: among the candidates whose
+    answers stay within ``accuracy`` of the exact optimum on every tuning QP (cold-started,
+    from the `mpcgen check` distribution, with an active bound), the one with the fewest
+    worst-case, then mean, iterations."""
+    problems = constrained_samples(qp, samples, seed)
+    if not problems:
+        return RhoChoice(base.rho_input, base.rho_state, 0, 0.0, 0,
+                         ("no sampled QP had an active bound: rho left at its default",))
+    results = []
+    for ru in RHO_INPUT_GRID:
+        for rx in RHO_STATE_GRID:
+            s = replace(base, rho_input=ru, rho_state=rx)
+            Kinvs = ladder_inverses(qp, s)
+            its, err = [], 0.0
+            for q, l, u, U_star in problems:
+                x, it, ok, _, _ = admm_dense(qp, s, q, l, u, Kinvs)
+                its.append(it if ok else 10 * s.max_iter)
+                err = max(err, float(np.abs(x - U_star).max()))
+                if results and min(results)[0] is False and max(its) > min(results)[1]:
+                    break
+            results.append((err > accuracy, max(its), float(np.mean(its)), err, ru, rx))
+    results.sort()
+    inaccurate, worst, mean, err, ru, rx = results[0]
+    note = (f"chosen at generation by a grid search ({len(RHO_INPUT_GRID)}x{len(RHO_STATE_GRID)} base values,",
+            f"ladder x10^(-{base.rho_levels // 2}..{base.rho_levels // 2}), adapted every {base.adapt_interval} iterations)",
+            f"over {len(problems)} cold QPs with an active bound (seed {seed}, eps_abs {base.eps_abs:g},",
+            f"eps_rel {base.eps_rel:g}): worst {worst} iterations, mean {mean:.1f}, worst error {err:.1e} N",
+            ("against the exact optimum (no candidate met the target " if inaccurate else
+             "against the exact optimum (target ") + f"{accuracy:g} N).")
+    return RhoChoice(ru, rx, int(worst), mean, len(problems), note)
+
+
+def choose_soft_weight(qp: CondensedQP, settings: AdmmSettings, samples: int = 24, seed: int = 3) -> float:
+    """The ℓ1 weight w: 10× the largest state multiplier seen on sampled feasible QPs (and at
+    least 1e3).  Exact penalty theory: any w above the optimal multipliers' ∞-norm reproduces
+    the hard-constrained solution when that is feasible."""
+    s = replace(settings, soft_weight=1e12, max_iter=20000, eps_abs=1e-7, eps_rel=1e-7)
+    largest = 0.0
+    Kinvs = ladder_inverses(qp, s)
+    for inst in sample_instances(qp.prob, samples, seed):
+        q, l, u = qp.vectors(inst.x0, inst.ref)
+        _, _, ok, y, _ = admm_dense(qp, s, q, l, u, Kinvs)
+        if ok:
+            largest = max(largest, float(np.abs(y[qp.prob.n:]).max()))
+    w = max(1e3, 10.0 * largest)
+    return float(f"{w:.1e}")

@@ -1,0 +1,146 @@
+"""`mpcgen simulate` and `mpcgen check`: the generated C in the loop, and against OSQP."""
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+from dataclasses import replace
+
+import numpy as np
+
+from codegen.cli import add_robot_arguments, config_from_args, scratch_dir, write_json
+from codegen.robot import ConfigError
+
+
+def _parse_x0(text: str | None) -> tuple[float, ...] | None:
+    if text is None:
+        return None
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise ConfigError(f"--x0 {text}: expected 6 comma-separated numbers (deg, deg/s)") from None
+    if len(vals) != 6 or not all(np.isfinite(vals)):
+        raise ConfigError(f"--x0 {text}: expected 6 finite comma-separated numbers (deg, deg/s)")
+    return vals
+
+
+def build_solver(config, float_type: str | None = None, tag: str = "sil", **overrides):
+    """Generate the solver for ``config`` into a scratch folder, compile it with cffi and return
+    (CompiledSolver, MpcProblem, generated folder).  The folder is removed by the caller."""
+    from codegen.render import GenerateOptions, generate  # noqa: PLC0415
+    from .build import CompiledSolver  # noqa: PLC0415
+    out = scratch_dir(tag)
+    try:
+        g = generate(config, out / "solver", GenerateOptions(float_type=float_type, **overrides))
+        return CompiledSolver(g.out_dir), g.data.prob, out
+    except BaseException:
+        shutil.rmtree(out, ignore_errors=True)
+        raise
+
+
+def add_simulate_arguments(p: argparse.ArgumentParser) -> None:
+    add_robot_arguments(p)
+    p.add_argument("--seconds", type=float, default=10.0, metavar="T", help="flight time (default 10 s)")
+    p.add_argument("--scenario", default="tracking", help="scenario from firmware_sim/scenarios.toml (default tracking)")
+    p.add_argument("--x0", metavar="LIST", help="initial [roll, pitch, yaw] deg and their rates deg/s, e.g. 30,0,0,0,0,0")
+    p.add_argument("--float", dest="float_type", choices=("float", "double"), default="double")
+    p.add_argument("--no-osqp", action="store_true", help="skip the per-step OSQP cross-check")
+    p.add_argument("--campaign", metavar="FILE", help="replay one sample of a campaign.json")
+    p.add_argument("--sample", type=int, metavar="I", help="the sample index to replay (with --campaign)")
+    p.add_argument("--json", required=True, metavar="FILE", help="write the metrics here")
+
+
+def _summary_line(m: dict) -> str:
+    r = m["rms_error_deg"]
+    its = m["iterations"]
+    return (f"{m['scenario']}: {m['steps']} steps, RMS error roll/pitch/yaw "
+            f"{r['roll']:.3f}/{r['pitch']:.3f}/{r['yaw']:.3f} deg, iterations max {its['max']} "
+            f"median {its['median']:g}, solve {m['solve_time_us']['median']:.1f} us median "
+            f"(p99 {m['solve_time_us']['p99']:.1f}), OSQP diff {m['osqp_max_abs_diff'] if m['osqp_max_abs_diff'] is not None else 'n/a'} N, "
+            f"bound violation {m['input_bound_violation']:g} N, statuses {m['status_counts']}")
+
+
+def run_simulate(args: argparse.Namespace) -> int:
+    from .scenarios import scenario  # noqa: PLC0415
+    from .sil import metrics, run_closed_loop  # noqa: PLC0415
+    if args.campaign is not None or args.sample is not None:
+        if args.campaign is None or args.sample is None:
+            raise ConfigError("--campaign and --sample go together")
+        from .campaign import replay  # noqa: PLC0415
+        return replay(args)
+    if not args.seconds > 0:
+        raise ConfigError(f"--seconds {args.seconds}: must be positive")
+    config = config_from_args(args)
+    try:
+        scen = scenario(args.scenario)
+    except KeyError as err:
+        raise ConfigError(f"--scenario: {err.args[0]}") from None
+    x0 = _parse_x0(args.x0)
+    if x0 is not None:
+        scen = replace(scen, x0_deg=x0)
+    solver, prob, scratch = build_solver(config, args.float_type)
+    try:
+        traj = run_closed_loop(solver, prob, config.robot, scen, cross_check=not args.no_osqp, seconds=args.seconds)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    m = metrics(traj, prob)
+    write_json(args.json, m)
+    print(_summary_line(m))
+    return 0
+
+
+def add_check_arguments(p: argparse.ArgumentParser) -> None:
+    add_robot_arguments(p)
+    p.add_argument("--samples", type=int, default=200, metavar="N")
+    p.add_argument("--eps", type=float, metavar="E", help="eps_abs = eps_rel = E (default: the robot file's)")
+    p.add_argument("--max-iter", type=int, metavar="K", help="iteration cap (default: the robot file's)")
+    p.add_argument("--float", dest="float_type", choices=("float", "double"), default="double")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", required=True, metavar="FILE")
+
+
+def run_check(args: argparse.Namespace) -> int:
+    from codegen.condense import condense  # noqa: PLC0415
+    from codegen.tune import sample_instances  # noqa: PLC0415
+    from .sil import OsqpOracle  # noqa: PLC0415
+    if args.samples <= 0:
+        raise ConfigError(f"--samples {args.samples}: must be positive")
+    config = config_from_args(args)
+    changes = {}
+    if args.eps is not None:
+        if not args.eps > 0:
+            raise ConfigError(f"--eps {args.eps}: must be positive")
+        changes.update(eps_abs=args.eps, eps_rel=args.eps)
+    if args.max_iter is not None:
+        changes["max_iter"] = args.max_iter
+    if changes:
+        config = config.replace("solver", **changes)
+    solver, prob, scratch = build_solver(config, args.float_type, tag="check")
+    try:
+        oracle = OsqpOracle(condense(prob), eps=1e-10)
+        worst, its, active, statuses = 0.0, [], 0, {}
+        for inst in sample_instances(prob, args.samples, args.seed):
+            solver.reset()
+            _, info = solver.solve(inst.x0 + prob.x_trim, inst.ref + prob.x_trim)
+            U_ref, ostatus, y = oracle.solve(inst.x0, inst.ref)
+            statuses[info.status_name] = statuses.get(info.status_name, 0) + 1
+            its.append(info.iterations)
+            if U_ref is None:
+                statuses["osqp_" + ostatus.replace(" ", "_")] = statuses.get("osqp_" + ostatus, 0) + 1
+                continue
+            active += bool(np.abs(y).max() > 1e-6)
+            worst = max(worst, float(np.abs(solver.input_sequence() - prob.u_trim - U_ref).max()))
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    report = {"samples": args.samples, "eps_abs": config.solver.eps_abs, "eps_rel": config.solver.eps_rel,
+              "float": args.float_type, "max_abs_diff": worst, "max_iterations": int(max(its)),
+              "median_iterations": float(np.median(its)), "active_fraction": active / args.samples,
+              "status_counts": statuses}
+    write_json(args.json, report)
+    print(f"check: {args.samples} samples, max |U_C - U_OSQP| = {worst:.3e} N, max iterations {max(its)}, "
+          f"active fraction {active / args.samples:.2f}, statuses {statuses}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit("use: mpcgen simulate | check")

@@ -1,0 +1,199 @@
+"""Software-in-the-loop: the generated C (via cffi) flies the nonlinear plant; every step's QP is
+also solved by OSQP (eps 1e-9, polished) and the two input sequences are compared."""
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from codegen.condense import CondensedQP, MpcProblem, condense
+from codegen.model import euler_rate_matrix
+from codegen.robot import RobotParams
+
+from .build import CompiledSolver
+from .plant import Plant
+from .scenarios import Scenario
+
+DIVERGED_TILT_DEG = 80.0
+DIVERGED_YAW_ERROR_DEG = 90.0
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    """OSQP's C core prints polishing notes on fd 1 even with verbose off; keep them out."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)
+    try:
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
+
+
+class OsqpOracle:
+    """The condensed QP solved by OSQP to high accuracy (the independent cross-check)."""
+
+    def __init__(self, qp: CondensedQP, eps: float = 1e-9, polish: bool = True):
+        self.qp = qp
+        q, l, u = qp.vectors(np.zeros(qp.prob.nx), np.zeros((qp.prob.horizon, qp.prob.nx)))
+        self.solver = osqp.OSQP()
+        with _quiet_stdout():
+            self.solver.setup(sp.csc_matrix(np.triu(qp.P)), q, sp.csc_matrix(qp.C), l, u, eps_abs=eps, eps_rel=eps,
+                              polishing=polish, max_iter=200000, verbose=False, polish_refine_iter=10)
+
+    def solve(self, x0_dev: np.ndarray, ref_dev: np.ndarray) -> tuple[np.ndarray | None, str, np.ndarray | None]:
+        """(U deviation H×nu or None, status, y) for the deviation state and reference."""
+        q, l, u = self.qp.vectors(x0_dev, ref_dev)
+        self.solver.update(q=q, l=l, u=u)
+        with _quiet_stdout():
+            res = self.solver.solve()
+        status = res.info.status
+        if status not in ("solved", "solved inaccurate") or res.x is None or not np.all(np.isfinite(res.x)):
+            return None, status, None
+        return res.x.reshape(self.qp.prob.horizon, self.qp.prob.nu), status, res.y
+
+
+def initial_state(x0_deg) -> np.ndarray:
+    """12-state plant state at rest in position with the attitude and Euler rates given in deg."""
+    x = np.deg2rad(np.asarray(x0_deg, dtype=float))
+    state = np.zeros(12)
+    state[6:9] = x[:3]
+    state[9:12] = euler_rate_matrix(x[:3]) @ x[3:]
+    return state
+
+
+@dataclass
+class Trajectory:
+    """Per-step record of a closed-loop flight."""
+    scenario: str
+    ts: float
+    t: list[float] = field(default_factory=list)
+    x: list[np.ndarray] = field(default_factory=list)        # measured MPC state
+    ref: list[np.ndarray] = field(default_factory=list)      # r at the step's time
+    u: list[np.ndarray] = field(default_factory=list)        # command applied
+    status: list[str] = field(default_factory=list)
+    iterations: list[int] = field(default_factory=list)
+    solve_time_us: list[float] = field(default_factory=list)
+    objective: list[float] = field(default_factory=list)
+    osqp_diff: list[float] = field(default_factory=list)     # NaN where not compared
+    osqp_status: list[str] = field(default_factory=list)
+    disturbance: list[np.ndarray] = field(default_factory=list)  # body torque, N m
+    position: list[np.ndarray] = field(default_factory=list)
+    cost_trace: list[np.ndarray] = field(default_factory=list)
+    diverged: bool = False
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {k: np.asarray(getattr(self, k)) for k in
+                ("t", "x", "ref", "u", "iterations", "solve_time_us", "objective", "osqp_diff", "disturbance", "position")}
+
+
+def run_closed_loop(solver: CompiledSolver, prob: MpcProblem, robot: RobotParams, scen: Scenario,
+                    *, cross_check: bool = True, trace: bool = False, seconds: float | None = None,
+                    progress=None) -> Trajectory:
+    """Fly ``scen`` with the generated solver in the loop (starts from ``reset``)."""
+    if solver.horizon != prob.horizon or solver.nx != prob.nx:
+        raise ValueError("the compiled solver and the problem disagree on dimensions")
+    solver.reset()
+    plant = Plant(robot, scen.plant)
+    plant.state = initial_state(scen.x0_deg)
+    oracle = OsqpOracle(condense(prob)) if cross_check else None
+    ts, H = prob.ts, prob.horizon
+    steps = int(round((scen.seconds if seconds is None else seconds) / ts))
+    traj = Trajectory(scenario=scen.name, ts=ts)
+    for k in range(steps):
+        t = k * ts
+        x = plant.attitude()
+        r = scen.reference.horizon(t, ts, H)
+        start = time.perf_counter()
+        out = solver.solve(x, r, trace=trace)
+        elapsed = (time.perf_counter() - start) * 1e6
+        u, info = out[0], out[1]
+        diff, ostatus = float("nan"), "skipped"
+        if oracle is not None:
+            U_ref, ostatus, _ = oracle.solve(x - prob.x_trim, r - prob.x_trim)
+            if U_ref is not None and info.status == 0:
+                diff = float(np.abs(solver.input_sequence() - prob.u_trim - U_ref).max())
+        traj.t.append(t)
+        traj.x.append(x)
+        traj.ref.append(scen.reference.at(t)[0])
+        traj.u.append(u)
+        traj.status.append(info.status_name)
+        traj.iterations.append(info.iterations)
+        traj.solve_time_us.append(elapsed)
+        traj.objective.append(info.objective)
+        traj.osqp_diff.append(diff)
+        traj.osqp_status.append(ostatus)
+        traj.disturbance.append(scen.disturbance(t, plant.state)[0])
+        traj.position.append(plant.state[:3].copy())
+        if trace:
+            traj.cost_trace.append(out[2])
+        plant.step(t, u, ts, scen.disturbance)
+        att = np.rad2deg(plant.attitude())
+        yaw_err = abs(att[2] - np.rad2deg(scen.reference.at(t + ts)[0, 2]))
+        if abs(att[0]) > DIVERGED_TILT_DEG or abs(att[1]) > DIVERGED_TILT_DEG or yaw_err > DIVERGED_YAW_ERROR_DEG \
+                or not np.all(np.isfinite(att)):
+            traj.diverged = True
+            break
+        if progress is not None:
+            progress(1)
+    return traj
+
+
+def _stats(v: np.ndarray) -> tuple[float, float, float]:
+    if v.size == 0:
+        return 0.0, 0.0, 0.0
+    return float(np.median(v)), float(np.percentile(v, 99)), float(v.max())
+
+
+def metrics(traj: Trajectory, prob: MpcProblem) -> dict:
+    """The summary reported by `mpcgen simulate` (and per scenario by `mpcgen report`)."""
+    a = traj.arrays()
+    t, x, ref, u = a["t"], a["x"], a["ref"], a["u"]
+    late = t >= 1.0 - 1e-9
+    err = np.rad2deg(x[:, :3] - ref[:, :3]) if len(t) else np.zeros((0, 3))
+    axes = ("roll", "pitch", "yaw")
+    rms = {ax: float(np.sqrt(np.mean(err[late, i] ** 2))) if late.any() else None for i, ax in enumerate(axes)}
+    mx = {ax: float(np.abs(err[late, i]).max()) if late.any() else None for i, ax in enumerate(axes)}
+    lo, hi = prob.u_min + prob.u_trim, prob.u_max + prob.u_trim
+    violation = float(np.max(np.maximum(np.maximum(lo - u, u - hi), 0.0))) if len(u) else 0.0
+    its = a["iterations"]
+    early = t < 0.5 - 1e-9
+    med, p99, mxt = _stats(a["solve_time_us"])
+    counts: dict[str, int] = {}
+    for s, o in zip(traj.status, traj.osqp_status):
+        counts[s] = counts.get(s, 0) + 1
+        if o not in ("solved", "skipped"):        # the hard-constrained QP per OSQP
+            key = "osqp_" + o.replace(" ", "_")
+            counts[key] = counts.get(key, 0) + 1
+    if traj.diverged:
+        counts["diverged"] = 1
+    diffs = a["osqp_diff"]
+    compared = diffs[np.isfinite(diffs)] if diffs.size else diffs
+    return {
+        "scenario": traj.scenario,
+        "steps": int(len(t)),
+        "seconds": float(len(t) * traj.ts),
+        "diverged": traj.diverged,
+        "rms_error_deg": rms,
+        "max_error_deg": mx,
+        "iterations": {
+            "max": int(its.max()) if its.size else 0,
+            "median": float(np.median(its)) if its.size else 0.0,
+            "max_first_0_5s": int(its[early].max()) if early.any() else 0,
+            "median_after_0_5s": float(np.median(its[~early])) if (~early).any() else 0.0,
+        },
+        "solve_time_us": {"median": med, "p99": p99, "max": mxt},
+        "osqp_max_abs_diff": float(compared.max()) if compared.size else None,
+        "osqp_compared_steps": int(compared.size),
+        "input_bound_violation": violation,
+        "status_counts": dict(sorted(counts.items())),
+    }
