@@ -95,7 +95,7 @@ def admm_dense(qp: CondensedQP, settings: AdmmSettings, q: np.ndarray, l: np.nda
 
 RHO_INPUT_GRID = (3e-2, 1e-1, 3e-1)
 RHO_STATE_GRID = (30.0, 100.0, 300.0, 1000.0)
-ACCURACY_TARGET = 2e-3   # N: worst ‖U − U*‖∞ a ρ choice may give on the tuning QPs
+ACCURACY_TARGET = 5e-3   # N: worst ‖U − U*‖∞ a ρ choice may give on the tuning QPs (half the 1e-2 N goal)
 
 
 @dataclass(frozen=True)
@@ -108,43 +108,69 @@ class RhoChoice:
     note: tuple[str, ...]
 
 
-def constrained_samples(qp: CondensedQP, count: int, seed: int):
-    """Cold QPs from :func:`sample_instances` whose unconstrained optimum violates a bound,
-    with their exact solution (OSQP, eps 1e-10, polished): [(q, l, u, U*)]."""
-    import osqp  # noqa: PLC0415 -- offline only
-    import scipy.sparse as sps  # noqa: PLC0415
+class _ExactQp:
+    """OSQP at eps 1e-10 with polishing: the exact optimum of a condensed QP (offline)."""
+
+    def __init__(self, qp: CondensedQP):
+        import osqp  # noqa: PLC0415 -- offline only
+        import scipy.sparse as sps  # noqa: PLC0415
+        q, l, u = qp.vectors(np.zeros(qp.prob.nx), np.zeros((qp.prob.horizon, qp.prob.nx)))
+        self.solver = osqp.OSQP()
+        self.solver.setup(sps.csc_matrix(np.triu(qp.P)), q, sps.csc_matrix(qp.C), l, u, eps_abs=1e-10,
+                          eps_rel=1e-10, max_iter=200000, polishing=True, verbose=False)
+
+    def __call__(self, q, l, u):
+        self.solver.update(q=q, l=l, u=u)
+        res = self.solver.solve()
+        return res.x if res.info.status == "solved" else None
+
+
+def _is_active(qp: CondensedQP, Pinv: np.ndarray, q, l, u) -> bool:
+    CU = qp.C @ (-Pinv @ q)
+    return not (np.all(CU >= l) and np.all(CU <= u))
+
+
+def shift(prob: MpcProblem, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The next step's warm start: primal and dual shifted by one stage (as the C does)."""
+    nu, n = prob.nu, prob.n
+    xs = np.concatenate([x[nu:], x[-nu:]])
+    yu = np.concatenate([y[nu:n], np.zeros(nu)])
+    yx = np.concatenate([y[n + prob.nx:], np.zeros(prob.nx)])
+    return xs, np.concatenate([yu, yx])
+
+
+def tuning_set(qp: CondensedQP, samples: int, seed: int):
+    """The QPs ρ is chosen on, as sequences [(q, l, u, U*, active)] solved warm in order (a
+    sequence of one is a cold solve): ``samples`` QPs with an active bound from
+    :func:`sample_instances` (the `mpcgen check` distribution).  Flight-like set-point steps
+    were tried as well and rejected: a large yaw step dominated the choice and made the paper's
+    closed loop slower (README, "How rho is chosen")."""
     prob = qp.prob
     Pinv = np.linalg.inv(qp.P)
-    out = []
-    solver = None
-    for inst in sample_instances(prob, 4 * count, seed):
+    exact = _ExactQp(qp)
+    seqs = []
+    for inst in sample_instances(prob, 4 * samples, seed):
         q, l, u = qp.vectors(inst.x0, inst.ref)
-        CU = qp.C @ (-Pinv @ q)
-        if np.all(CU >= l) and np.all(CU <= u):
-            continue
-        if solver is None:
-            solver = osqp.OSQP()
-            solver.setup(sps.csc_matrix(np.triu(qp.P)), q, sps.csc_matrix(qp.C), l, u, eps_abs=1e-10,
-                         eps_rel=1e-10, max_iter=200000, polishing=True, verbose=False)
-        else:
-            solver.update(q=q, l=l, u=u)
-        res = solver.solve()
-        if res.info.status != "solved":
-            continue
-        out.append((q, l, u, res.x))
-        if len(out) == count:
+        if _is_active(qp, Pinv, q, l, u):
+            U = exact(q, l, u)
+            if U is not None:
+                seqs.append([(q, l, u, U, True)])
+        if len(seqs) == samples:
             break
-    return out
+    return seqs
 
 
-def choose_rho(qp: CondensedQP, base: AdmmSettings, samples: int = 10, seed: int = 2,
+def choose_rho(qp: CondensedQP, base: AdmmSettings, samples: int = 12, seed: int = 2,
                accuracy: float = ACCURACY_TARGET) -> RhoChoice:
     """Grid search over the base (ρ_input, ρ_state) of the ladder: among the candidates whose
-    answers stay within ``accuracy`` of the exact optimum on every tuning QP (cold-started,
-    from the `mpcgen check` distribution, with an active bound), the one with the fewest
-    worst-case, then mean, iterations."""
-    problems = constrained_samples(qp, samples, seed)
-    if not problems:
+    answers stay within ``accuracy`` of the exact optimum on every QP of :func:`tuning_set`,
+    the one with the fewest iterations on average over the QPs with an active bound, then the
+    fewest in the worst case.  (Steps whose unconstrained optimum is feasible take the exact
+    shortcut and do not count.)"""
+    prob = qp.prob
+    seqs = tuning_set(qp, samples, seed)
+    active_count = sum(a for seq in seqs for *_, a in seq)
+    if not active_count:
         return RhoChoice(base.rho_input, base.rho_state, 0, 0.0, 0,
                          ("no sampled QP had an active bound: rho left at its default",))
     results = []
@@ -153,22 +179,27 @@ def choose_rho(qp: CondensedQP, base: AdmmSettings, samples: int = 10, seed: int
             s = replace(base, rho_input=ru, rho_state=rx)
             Kinvs = ladder_inverses(qp, s)
             its, err = [], 0.0
-            for q, l, u, U_star in problems:
-                x, it, ok, _, _ = admm_dense(qp, s, q, l, u, Kinvs)
-                its.append(it if ok else 10 * s.max_iter)
-                err = max(err, float(np.abs(x - U_star).max()))
-                if results and min(results)[0] is False and max(its) > min(results)[1]:
-                    break
-            results.append((err > accuracy, max(its), float(np.mean(its)), err, ru, rx))
+            for seq in seqs:
+                x, y, level = np.zeros(prob.n), np.zeros(prob.m), None
+                for k, (q, l, u, U_star, active) in enumerate(seq):
+                    if k:
+                        x, y = shift(prob, x, y)
+                    if not active:
+                        x, y = U_star, np.zeros(prob.m)
+                        continue
+                    x, it, ok, y, level = admm_dense(qp, s, q, l, u, Kinvs, x, y, level)
+                    its.append(it if ok else 10 * s.max_iter)
+                    err = max(err, float(np.abs(x - U_star).max()))
+            results.append((err > accuracy, float(np.mean(its)), max(its), err, ru, rx))
     results.sort()
-    inaccurate, worst, mean, err, ru, rx = results[0]
+    inaccurate, mean, worst, err, ru, rx = results[0]
     note = (f"chosen at generation by a grid search ({len(RHO_INPUT_GRID)}x{len(RHO_STATE_GRID)} base values,",
             f"ladder x10^(-{base.rho_levels // 2}..{base.rho_levels // 2}), adapted every {base.adapt_interval} iterations)",
-            f"over {len(problems)} cold QPs with an active bound (seed {seed}, eps_abs {base.eps_abs:g},",
-            f"eps_rel {base.eps_rel:g}): worst {worst} iterations, mean {mean:.1f}, worst error {err:.1e} N",
-            ("against the exact optimum (no candidate met the target " if inaccurate else
-             "against the exact optimum (target ") + f"{accuracy:g} N).")
-    return RhoChoice(ru, rx, int(worst), mean, len(problems), note)
+            f"over {active_count} cold QPs with an active bound from the check distribution",
+            f"(seed {seed}, eps_abs {base.eps_abs:g}, eps_rel {base.eps_rel:g}):",
+            f"mean {mean:.1f} iterations, worst {worst}, worst error {err:.1e} N against the exact optimum",
+            ("(no candidate met the target " if inaccurate else "(target ") + f"{accuracy:g} N).")
+    return RhoChoice(ru, rx, int(worst), mean, active_count, note)
 
 
 def choose_soft_weight(qp: CondensedQP, settings: AdmmSettings, samples: int = 24, seed: int = 3) -> float:

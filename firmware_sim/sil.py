@@ -96,10 +96,22 @@ class Trajectory:
                 ("t", "x", "ref", "u", "iterations", "solve_time_us", "objective", "osqp_diff", "disturbance", "position")}
 
 
+@dataclass(frozen=True)
+class Sensing:
+    """How the controller sees the plant: Gaussian noise on the measured angles (rad) and
+    rates (rad/s), and a measurement delay in whole control steps."""
+    angle_noise_std: float = 0.0
+    rate_noise_std: float = 0.0
+    delay_steps: int = 0
+    seed: int = 0
+
+
 def run_closed_loop(solver: CompiledSolver, prob: MpcProblem, robot: RobotParams, scen: Scenario,
                     *, cross_check: bool = True, trace: bool = False, seconds: float | None = None,
-                    progress=None) -> Trajectory:
-    """Fly ``scen`` with the generated solver in the loop (starts from ``reset``)."""
+                    sensing: Sensing = Sensing(), progress=None) -> Trajectory:
+    """Fly ``scen`` with the generated solver in the loop (starts from ``reset``).
+
+    The metrics use the true attitude; the controller gets it through ``sensing``."""
     if solver.horizon != prob.horizon or solver.nx != prob.nx:
         raise ValueError("the compiled solver and the problem disagree on dimensions")
     solver.reset()
@@ -109,17 +121,23 @@ def run_closed_loop(solver: CompiledSolver, prob: MpcProblem, robot: RobotParams
     ts, H = prob.ts, prob.horizon
     steps = int(round((scen.seconds if seconds is None else seconds) / ts))
     traj = Trajectory(scenario=scen.name, ts=ts)
+    noise_rng = np.random.default_rng(sensing.seed)
+    noise_std = np.array([sensing.angle_noise_std] * 3 + [sensing.rate_noise_std] * 3)
+    history: list[np.ndarray] = []
     for k in range(steps):
         t = k * ts
         x = plant.attitude()
+        measured = x + noise_std * noise_rng.standard_normal(6) if noise_std.any() else x
+        history.append(measured)
+        measured = history[max(0, len(history) - 1 - sensing.delay_steps)]
         r = scen.reference.horizon(t, ts, H)
         start = time.perf_counter()
-        out = solver.solve(x, r, trace=trace)
+        out = solver.solve(measured, r, trace=trace)
         elapsed = (time.perf_counter() - start) * 1e6
         u, info = out[0], out[1]
         diff, ostatus = float("nan"), "skipped"
         if oracle is not None:
-            U_ref, ostatus, _ = oracle.solve(x - prob.x_trim, r - prob.x_trim)
+            U_ref, ostatus, _ = oracle.solve(measured - prob.x_trim, r - prob.x_trim)
             if U_ref is not None and info.status == 0:
                 diff = float(np.abs(solver.input_sequence() - prob.u_trim - U_ref).max())
         traj.t.append(t)

@@ -1,0 +1,35 @@
+# mpcgen: `make demo` (the main job on the default robot) and `make test`.
+# Both bootstrap .venv with the pinned versions in constraints.txt on first use.
+
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed-stamp
+OUT ?= out
+TARGET ?= cortex-m4f
+
+.PHONY: all venv test demo report regenerate clean
+
+all: test
+
+$(STAMP): pyproject.toml constraints.txt
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip >/dev/null
+	$(BIN)/python -m pip install -q -c constraints.txt -e '.[test]'
+	@touch $(STAMP)
+
+venv: $(STAMP)
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+demo: $(STAMP)
+	$(BIN)/mpcgen generate --out $(OUT)/demo/pruning_robot
+	$(BIN)/mpcgen simulate --seconds 10 --json $(OUT)/demo/simulate.json
+
+# Regenerate the committed solver for the default robot (a test checks it is up to date).
+regenerate: $(STAMP)
+	$(BIN)/mpcgen generate --out generated_c/pruning_robot
+
+clean:
+	rm -rf $(OUT) build .pytest_cache

@@ -1,0 +1,9 @@
+# mpc.mk: build fragment of the generated MPC solver "mpc" (target host).
+# Include it from your Makefile:   include path/to/mpc.mk
+# It defines MPC_SRCS, MPC_INC and MPC_CFLAGS; link MPC_SRCS into your firmware.
+MPC_DIR := $(dir $(lastword $(MAKEFILE_LIST)))
+MPC_SRCS := $(MPC_DIR)mpc_solver.c $(MPC_DIR)mpc_data.c
+MPC_INC := -I$(MPC_DIR)
+MPC_TARGET := host
+MPC_CC := gcc
+MPC_CFLAGS := -std=c99 -Wall -Wextra -Werror -pedantic -O2
