@@ -1,0 +1,345 @@
+"""`mpcgen pil`: processor-in-the-loop.  The generated solver, cross-compiled for a Cortex-M
+target board, runs on QEMU's emulation of it on states taken from the paper's closed loop, and
+each command is compared with the host solver in float64.
+
+1. Fly the ``tracking`` and ``pulse`` scenarios with the host float64 solver (SIL) and take
+   two runs of consecutive steps: tracking from take-off (the saturated first steps) and pulse
+   from the torque pulse on; the first solve of each run starts cold (reset), every other one
+   is warm-started from the solve before it, as in flight.
+2. Generate and cross-compile the solver for the target (firmware_sim.pil.cross), check its
+   flash, RAM and stack, run the samples in order on QEMU (instruction clock: -icount shift=5,
+   SysTick ticks x 1.25).
+3. Replay the same samples, same order, same resets, on the host float64 solver (generated
+   with the target's settings) and compare every command (tolerance 1e-2 N) and status; also
+   on the host in the target's float type (same C, another compiler and ISA: reported, the
+   commands are expected to be bit-identical).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+DEFAULT_TOLERANCE_N = 1e-2
+SCENARIOS = ("tracking", "pulse")
+
+
+@dataclass(frozen=True)
+class Samples:
+    """States and references the solver sees, in the order it sees them."""
+    x0: "np.ndarray"            # (S, nx) absolute
+    ref: "np.ndarray"           # (S, H, nx) absolute
+    reset: "np.ndarray"         # (S,) bool: reset (cold start) before this solve
+    origin: list[dict]          # runs: scenario, first_step, steps
+
+    def __len__(self) -> int:
+        return len(self.reset)
+
+
+def _steps(ts: float) -> tuple[int, int, int]:
+    """(tracking steps, first pulse step, pulse steps from there) of the two scenarios."""
+    from ..scenarios import scenario  # noqa: PLC0415
+    tracking, pulse = scenario(SCENARIOS[0]), scenario(SCENARIOS[1])
+    pulse_step = int(round(min(p.start for p in pulse.pulses) / ts)) if pulse.pulses else 0
+    return int(round(tracking.seconds / ts)), pulse_step, int(round(pulse.seconds / ts)) - pulse_step
+
+
+def max_samples(config) -> int:
+    tracking_steps, _, pulse_steps = _steps(config.mpc.ts)
+    return tracking_steps + pulse_steps
+
+
+def closed_loop_samples(config, prob, host_solver, count: int) -> Samples:
+    """``count`` samples from the closed loop flown with ``host_solver``: consecutive pulse
+    steps from the first pulse's start (count // 2 of them) and consecutive tracking steps
+    from take-off (the rest, with the saturated first steps)."""
+    import numpy as np  # noqa: PLC0415
+
+    from codegen.robot import ConfigError  # noqa: PLC0415
+
+    from ..scenarios import scenario  # noqa: PLC0415
+    from ..sil import run_closed_loop  # noqa: PLC0415
+
+    tracking, pulse = scenario(SCENARIOS[0]), scenario(SCENARIOS[1])
+    tracking_steps, pulse_step, pulse_steps = _steps(prob.ts)
+    if not 1 <= count <= tracking_steps + pulse_steps:
+        raise ConfigError(f"--samples {count}: must be between 1 and {tracking_steps + pulse_steps}")
+    n_pulse = min(count // 2, pulse_steps)
+    n_tracking = count - n_pulse
+    if n_tracking > tracking_steps:
+        n_tracking, n_pulse = tracking_steps, count - tracking_steps
+    x0, ref, reset, runs = [], [], [], []
+    for scen, first, n in ((tracking, 0, n_tracking), (pulse, pulse_step, n_pulse)):
+        if n == 0:
+            continue
+        traj = run_closed_loop(host_solver, prob, config.robot, scen, cross_check=False,
+                               seconds=(first + n) * prob.ts)
+        if len(traj.t) < first + n:
+            raise ConfigError(f"scenario {scen.name}: the closed loop diverged after {len(traj.t)} steps")
+        for k in range(first, first + n):
+            x0.append(np.asarray(traj.x[k]))
+            ref.append(scen.reference.horizon(traj.t[k], prob.ts, prob.horizon))
+            reset.append(k == first)
+        runs.append({"scenario": scen.name, "first_step": first, "steps": n, "t0_s": first * prob.ts})
+    return Samples(x0=np.array(x0), ref=np.array(ref), reset=np.array(reset), origin=runs)
+
+
+@dataclass(frozen=True)
+class SolveRecord:
+    """Per-sample outcome on one side (target or host)."""
+    u: "np.ndarray"             # (S, nu) first commands, absolute
+    status: "np.ndarray"        # (S,)
+    iterations: "np.ndarray"    # (S,)
+
+
+def replay_on_host(solver, samples: Samples) -> SolveRecord:
+    """The samples, same order and resets, on a host CompiledSolver."""
+    import numpy as np  # noqa: PLC0415
+    u, status, its = [], [], []
+    for x0, ref, reset in zip(samples.x0, samples.ref, samples.reset):
+        if reset:
+            solver.reset()
+        cmd, info = solver.solve(x0, ref)
+        u.append(cmd)
+        status.append(info.status)
+        its.append(info.iterations)
+    return SolveRecord(u=np.array(u), status=np.array(status), iterations=np.array(its))
+
+
+@dataclass(frozen=True)
+class TargetRun:
+    record: SolveRecord
+    instructions: "np.ndarray"   # (S,) per solve
+    stack_bytes: "np.ndarray"    # (S,) measured by stack painting
+    wraps: "np.ndarray"          # (S,) SysTick wraps during the solve (interrupt frames on its stack)
+    console: str
+
+    def measured_stack(self) -> int | None:
+        """Deepest stack of the solves no SysTick interrupt landed on (None if there is none)."""
+        clean = self.stack_bytes[self.wraps == 0]
+        return int(clean.max()) if clean.size else None
+
+
+def run_on_target(build, samples: Samples, timeout_s: float | None = None) -> TargetRun:
+    """Run the samples on QEMU with the cross-compiled firmware ``build``."""
+    import numpy as np  # noqa: PLC0415
+
+    from .protocol import solve_vectors  # noqa: PLC0415
+    from .qemu import run_firmware  # noqa: PLC0415
+
+    vectors = solve_vectors(build.layout, samples.x0, samples.ref, samples.reset)
+    timeout = timeout_s if timeout_s is not None else 120.0 + 2.0 * len(samples)
+    results, console = run_firmware(build.elf, build.machine, vectors, build.layout, len(samples), timeout)
+    r = results.records
+    rec = SolveRecord(u=r["u"].astype(float), status=r["status"].astype(int), iterations=r["iterations"].astype(int))
+    return TargetRun(record=rec, instructions=results.instructions, stack_bytes=r["stack_bytes"].astype(int),
+                     wraps=r["wraps"].astype(int), console=console)
+
+
+def instruction_summary(instructions, iterations) -> dict:
+    """Median and max per solve; the cost of the unconstrained shortcut (0 iterations) and of
+    one ADMM iteration on top of it (median over the solves that iterated)."""
+    import numpy as np  # noqa: PLC0415
+    instr = np.asarray(instructions, dtype=float)
+    its = np.asarray(iterations)
+    out = {"median": float(np.median(instr)), "max": float(instr.max()), "min": float(instr.min())}
+    if (its == 0).any():
+        base = float(np.median(instr[its == 0]))
+        out["unconstrained_median"] = base
+        if (its > 0).any():
+            out["per_iteration"] = float(np.median((instr[its > 0] - base) / its[its > 0]))
+    return out
+
+
+def compare(target: TargetRun, host: SolveRecord, tolerance: float) -> dict:
+    import numpy as np  # noqa: PLC0415
+    diff = np.abs(target.record.u - host.u).max(axis=1)
+    statuses = {}
+    for s in target.record.status:
+        name = _status_name(int(s))
+        statuses[name] = statuses.get(name, 0) + 1
+    return {
+        "max_abs_diff": float(diff.max()),
+        "worst_sample": int(diff.argmax()),
+        "commands_over_tolerance": int((diff > tolerance).sum()),
+        "status_mismatches": int((target.record.status != host.status).sum()),
+        "iteration_mismatches": int((target.record.iterations != host.iterations).sum()),
+        "status_counts": dict(sorted(statuses.items())),
+    }
+
+
+def _status_name(code: int) -> str:
+    from ..build import STATUS_NAMES  # noqa: PLC0415
+    return STATUS_NAMES.get(code, f"status_{code}")
+
+
+def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int = 50, float_type: str | None = None,
+                       build_dir: str | Path | None = None, tolerance: float = DEFAULT_TOLERANCE_N,
+                       bounds=None, progress=None) -> dict:
+    """The whole PIL run; returns the report (the `mpcgen pil` JSON)."""
+    import shutil  # noqa: PLC0415
+    import tempfile  # noqa: PLC0415
+
+    import numpy as np  # noqa: PLC0415
+
+    from codegen.robot import ConfigError  # noqa: PLC0415
+    from codegen.targets import get_target  # noqa: PLC0415
+
+    from ..commands import build_solver  # noqa: PLC0415
+    from .cross import Bounds, cross_build, target_machine, violations  # noqa: PLC0415
+    from .protocol import INSTRUCTIONS_PER_TICK  # noqa: PLC0415
+
+    say = progress or (lambda msg: None)
+    bounds = bounds or Bounds()
+    target = get_target(target_name)
+    target_machine(target)
+    most = max_samples(config)
+    if not 1 <= samples <= most:
+        raise ConfigError(f"--samples {samples}: must be between 1 and {most}")
+    scratch = None
+    if build_dir is None:
+        scratch = Path(tempfile.mkdtemp(prefix="mpcgen-pil-"))
+        build_dir = scratch
+    host_dirs = []
+    try:
+        say(f"generating and cross-compiling for {target.name}")
+        build, size = cross_build(config, target.name, build_dir, float_type)
+        host_config = same_settings(config, build)
+        say("flying the closed loop on the host (float64) for the test states")
+        host64, prob, d = build_solver(host_config, "double", tag="pil")
+        host_dirs.append(d)
+        chosen = closed_loop_samples(host_config, prob, host64, samples)
+        say(f"running {len(chosen)} solves on QEMU {build.machine}")
+        on_target = run_on_target(build, chosen)
+        on_host = replay_on_host(host64, chosen)
+        if build.layout.double:
+            same = on_host
+        else:
+            host32, _, d = build_solver(host_config, "float", tag="pil")
+            host_dirs.append(d)
+            same = replay_on_host(host32, chosen)
+    finally:
+        for d in host_dirs + ([scratch] if scratch is not None else []):
+            shutil.rmtree(d, ignore_errors=True)
+    result = compare(on_target, on_host, tolerance)
+    over = violations(size, bounds)
+    failures = list(over)
+    if result["commands_over_tolerance"]:
+        failures.append(f"{result['commands_over_tolerance']} commands differ from the host float64 solver "
+                        f"by more than {tolerance:g} N (max {result['max_abs_diff']:.3g} N)")
+    if result["status_mismatches"]:
+        failures.append(f"{result['status_mismatches']} statuses differ from the host float64 solver")
+    its = on_target.record.iterations
+    same_diff = np.abs(on_target.record.u - same.u)
+    return {
+        "target": target.name,
+        "machine": build.machine,
+        "float": size.float_type,
+        "robot": config.robot.name,
+        "horizon": prob.horizon,
+        "samples": len(chosen),
+        "sample_runs": chosen.origin,
+        "compared_with": "the host's generated C in float64: same settings, samples, order and warm start",
+        "tolerance_n": tolerance,
+        "passed": not failures,
+        "failures": failures,
+        **result,
+        "same_precision": {
+            "float": size.float_type,
+            "max_abs_diff": float(same_diff.max()),
+            "identical_commands": bool((same_diff == 0).all()),
+            "iteration_mismatches": int((its != same.iterations).sum()),
+        },
+        "iterations": {"median": float(np.median(its)), "max": int(its.max())},
+        "instructions": instruction_summary(on_target.instructions, its),
+        "instruction_clock": f"QEMU -icount shift=5, SysTick on the 25 MHz processor clock: "
+                             f"instructions = ticks x {INSTRUCTIONS_PER_TICK:g}",
+        "board_clock_hz": target.clock_hz,
+        "flash_bytes": size.flash_bytes,
+        "ram_bytes": size.ram_bytes,
+        "stack_bytes": size.stack_bytes,
+        "stack_measured_bytes": on_target.measured_stack(),
+        "stack_measured_note": "stack painting on the target, over the solves no SysTick interrupt landed on",
+        "bounds": {"flash_bytes": bounds.flash_bytes, "ram_bytes": bounds.ram_bytes, "stack_bytes": bounds.stack_bytes},
+        "size_report": size.to_json(),
+        "per_sample": {
+            "target_u": on_target.record.u.tolist(), "host_u": on_host.u.tolist(),
+            "target_status": on_target.record.status.tolist(), "host_status": on_host.status.tolist(),
+            "target_iterations": its.tolist(), "host_iterations": on_host.iterations.tolist(),
+            "instructions": on_target.instructions.tolist(), "stack_bytes": on_target.stack_bytes.tolist(),
+            "systick_wraps": on_target.wraps.tolist(),
+        },
+    }
+
+
+def same_settings(config, build):
+    """The robot config with rho fixed to what the target's generation chose, so the host
+    solvers are generated with exactly the target's settings (and without re-tuning)."""
+    import json  # noqa: PLC0415
+    if config.solver.rho != "auto":
+        return config
+    ctx = json.loads((build.solver_dir / "mpc_context.json").read_text())
+    return config.replace("solver", rho=[ctx["settings"]["rho_input"], ctx["settings"]["rho_state"]])
+
+
+def add_pil_arguments(p: argparse.ArgumentParser) -> None:
+    from codegen.cli import add_robot_arguments  # noqa: PLC0415
+
+    from .cross import add_bound_arguments  # noqa: PLC0415
+    add_robot_arguments(p)
+    p.add_argument("--target", default="cortex-m4f", help="cortex-m4f | cortex-m7 (default cortex-m4f)")
+    p.add_argument("--float", dest="float_type", choices=("float", "double"),
+                   help="float type on the target (default: the target's: float on cortex-m4f, double on cortex-m7)")
+    p.add_argument("--samples", type=int, default=50, metavar="N", help="closed-loop states to run (default 50)")
+    p.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCE_N, metavar="NEWTON",
+                   help=f"largest allowed |u_target - u_host| (default {DEFAULT_TOLERANCE_N:g} N)")
+    p.add_argument("--build-dir", metavar="DIR", help="keep the generated solver and firmware here (default: a temporary folder)")
+    add_bound_arguments(p)
+    p.add_argument("--json", required=True, metavar="FILE", help="write the report here")
+
+
+def run_pil(args: argparse.Namespace) -> int:
+    from codegen.cli import config_from_args, write_json  # noqa: PLC0415
+    from codegen.robot import ConfigError  # noqa: PLC0415
+
+    from .cross import bounds_from_args, check_toolchain  # noqa: PLC0415
+    from .qemu import check_qemu  # noqa: PLC0415
+
+    if not args.tolerance > 0:
+        raise ConfigError(f"--tolerance {args.tolerance}: must be positive")
+    if args.samples <= 0:
+        raise ConfigError(f"--samples {args.samples}: must be positive")
+    bounds = bounds_from_args(args)
+    config = config_from_args(args)
+    check_toolchain()
+    check_qemu()
+
+    def say(msg: str) -> None:
+        print(f"pil: {msg}", file=sys.stderr, flush=True)
+
+    report = run_pil_experiment(config, args.target, args.samples, args.float_type, args.build_dir,
+                                args.tolerance, bounds, progress=say)
+    write_json(args.json, report)
+    print(summary(report))
+    for failure in report["failures"]:
+        print(f"pil: FAILED: {failure}", file=sys.stderr)
+    return 0 if report["passed"] else 1
+
+
+def summary(report: dict) -> str:
+    """What `mpcgen pil` prints: the verdict and the numbers behind it."""
+    ins, its, same = report["instructions"], report["iterations"], report["same_precision"]
+    per_it = f" ({ins['per_iteration']:.0f} per ADMM iteration)" if "per_iteration" in ins else ""
+    same_text = (f"bit-identical to the host's {same['float']} build" if same["identical_commands"]
+                 else f"max {same['max_abs_diff']:.2e} N from the host's {same['float']} build")
+    return "\n".join([
+        f"pil {report['target']} ({report['float']} on QEMU {report['machine']}), {report['samples']} closed-loop "
+        f"solves: {'PASSED' if report['passed'] else 'FAILED'}",
+        f"  commands  max |u_target - u_host64| {report['max_abs_diff']:.2e} N (tolerance {report['tolerance_n']:g} N), "
+        f"status mismatches {report['status_mismatches']}; {same_text}",
+        f"  per solve iterations median {its['median']:g} max {its['max']}; instructions median {ins['median']:.0f} "
+        f"max {ins['max']:.0f}{per_it}",
+        f"  memory    flash {report['flash_bytes']} B, RAM {report['ram_bytes']} B, stack {report['stack_bytes']} B "
+        f"(painted on the target: {report['stack_measured_bytes']} B)",
+    ])

@@ -1,0 +1,161 @@
+"""Processor-in-the-loop on QEMU (mps2-an386 Cortex-M4F, mps2-an500 Cortex-M7).
+
+- the instruction counter counts instructions: known loops give (body + 2) x n exactly, also
+  across wraps of SysTick's 24-bit counter;
+- the cross-compiled solver, run on closed-loop states in flight order, gives the host
+  float64 solver's commands within 1e-2 N and the same statuses, and the host's commands
+  bit for bit in the same float type;
+- the stack painted on the target agrees with the call-graph bound of the size report;
+- problem data is const (flash), the workspace .bss, and nothing from libc but mem*;
+- `mpcgen pil` end to end.
+
+Generation uses the rho the host fixture chose (no re-tuning); the data is the same."""
+import argparse
+import json
+import re
+
+import numpy as np
+import pytest
+
+from codegen.render import GenerateOptions, data_arrays, generate
+from firmware_sim.pil.cross import ALLOWED_UNDEFINED, Bounds, _run, _tool, build_firmware, size_report
+from firmware_sim.pil.protocol import count_vectors
+from firmware_sim.pil.qemu import run_firmware
+from firmware_sim.pil.runner import (add_pil_arguments, closed_loop_samples, compare, replay_on_host, run_on_target,
+                                     run_pil)
+
+SAMPLES = 12
+
+
+@pytest.fixture(scope="module")
+def tuned_config(config, generated):
+    s = generated.data.settings
+    return config.replace("solver", rho=[s.rho_input, s.rho_state])
+
+
+@pytest.fixture(scope="module", params=["cortex-m4f", "cortex-m7"])
+def cross(request, tuned_config, tmp_path_factory):
+    out = tmp_path_factory.mktemp(request.param)
+    g = generate(tuned_config, out / "solver", GenerateOptions(target=request.param))
+    return g, build_firmware(g.out_dir, out / "build")
+
+
+@pytest.fixture(scope="module")
+def samples(tuned_config, prob, solver):
+    return closed_loop_samples(tuned_config, prob, solver, SAMPLES)
+
+
+@pytest.fixture(scope="module")
+def on_target(cross, samples):
+    return run_on_target(cross[1], samples)
+
+
+# (n, body): loops of (body + 2) instructions per iteration.  The long ones run past 2^24 ticks
+# (21 M instructions), so the count is only right if the counter's wraps are counted.
+LOOPS = [(1000, 0), (3000, 0), (1000, 1), (3000, 1), (12_000_000, 0), (30_000_000, 0), (9_000_000, 1)]
+
+
+def test_instruction_counter_counts_instructions(cross):
+    build = cross[1]
+    results, _ = run_firmware(build.elf, build.machine, count_vectors(build.layout, LOOPS), build.layout,
+                              len(LOOPS), timeout_s=60)
+    ins, wraps = results.instructions, results.records["wraps"]
+    # exactly linear in n with the body's instruction count (one tick is 1.25 instructions)
+    assert ins[1] - ins[0] == pytest.approx(2 * 2000, abs=1.25)
+    assert ins[3] - ins[2] == pytest.approx(3 * 2000, abs=1.25)
+    extra = ins - np.array([(body + 2) * n for n, body in LOOPS])
+    short = extra[wraps == 0]
+    assert short.size >= 4 and np.ptp(short) <= 1.25 and 0 < short.min() < 20    # call overhead only
+    # the long loops wrapped the 24-bit counter (1-3 times) and still count to a few instructions:
+    # each wrap adds the SysTick handler, a missed wrap would lose 2^24 x 1.25 = 21 M instructions
+    assert np.all(wraps[4:] >= 1) and wraps[5] >= 2
+    assert np.all(np.abs(extra[4:] - short.mean()) <= 1.25 + 12 * wraps[4:])
+
+
+def test_target_commands_match_host(cross, samples, on_target, solver, solver_float):
+    g, build = cross
+    host64 = replay_on_host(solver, samples)
+    result = compare(on_target, host64, 1e-2)
+    assert result["max_abs_diff"] <= 1e-2, result
+    assert result["status_mismatches"] == 0, result
+    its = on_target.record.iterations
+    assert its.max() > 0 and (its == 0).any(), "the samples must exercise ADMM and the unconstrained optimum"
+    lo, hi = g.data.prob.u_min + g.data.prob.u_trim, g.data.prob.u_max + g.data.prob.u_trim
+    assert np.any(np.isclose(on_target.record.u, lo, atol=1e-4) | np.isclose(on_target.record.u, hi, atol=1e-4)), \
+        "the samples must include saturated commands"
+    # The same C in the same float type on the host: IEEE arithmetic without contraction or
+    # reassociation (-std=c99, no fast-math) gives the same bits on both ISAs.
+    same = replay_on_host(solver if build.layout.double else solver_float, samples)
+    np.testing.assert_array_equal(on_target.record.u, same.u)
+    np.testing.assert_array_equal(its, same.iterations)
+    np.testing.assert_array_equal(on_target.record.status, same.status)
+
+
+def test_instruction_counts_are_deterministic(on_target, samples):
+    its, ins = on_target.record.iterations, on_target.instructions
+    same_work = ins[(its == 0) & ~samples.reset]      # warm-started, unconstrained optimum accepted
+    assert same_work.size >= 3 and np.ptp(same_work) <= 1e-3 * same_work.min()
+    assert ins[its > 0].min() > same_work.max()       # every ADMM solve costs more than the shortcut
+
+
+def test_painted_stack_agrees_with_call_graph_bound(cross, on_target):
+    report = size_report(cross[1])
+    measured = on_target.measured_stack()
+    assert measured is not None and measured <= report.stack_bytes    # the static bound holds...
+    assert measured >= 0.9 * report.stack_bytes                       # ...and the worst chain runs
+    assert report.stack_chain[0][0] == report.stack_entry == "mpc_solve"
+
+
+def test_memory_placement_and_bounds(cross):
+    g, build = cross
+    report = size_report(build)
+    bounds = Bounds()
+    assert report.flash_bytes <= bounds.flash_bytes and report.ram_bytes <= bounds.ram_bytes
+    assert report.stack_bytes <= bounds.stack_bytes
+    assert report.forbidden == [] and set(report.undefined) <= set(ALLOWED_UNDEFINED)
+    assert report.sections["data"] == 0
+    # every problem array is read-only data of exactly its size; no initialised RAM at all
+    symbols = {}
+    for line in _run([_tool("nm"), "-S", "--defined-only", str(build.library)]).splitlines():
+        parts = line.split()
+        if len(parts) == 4:
+            symbols[parts[3]] = (parts[2], int(parts[1], 16))
+    size = 8 if build.layout.double else 4
+    for a in data_arrays(g.data, "MPC"):
+        assert symbols[f"mpc_{a['name']}"] == ("R", len(a["values"]) * size), a["name"]
+    assert not [s for s, (kind, _) in symbols.items() if kind in "Dd"]
+    assert sum(n for kind, n in symbols.values() if kind in "bB") == report.sections["bss"] == report.ram_bytes
+
+
+def test_mpcgen_pil_end_to_end(tmp_path, generated, capsys):
+    from codegen.robot import default_robot_path
+    s = generated.data.settings
+    text = default_robot_path().read_text()
+    robot = tmp_path / "robot.toml"
+    robot.write_text(re.sub(r"(?m)^rho\s*=.*$", f"rho = [{s.rho_input!r}, {s.rho_state!r}]", text))
+    parser = argparse.ArgumentParser()
+    add_pil_arguments(parser)
+    out = tmp_path / "pil.json"
+    args = parser.parse_args(["--robot", str(robot), "--samples", "4", "--json", str(out)])
+    assert run_pil(args) == 0
+    report = json.loads(out.read_text())
+    assert report["passed"] and report["target"] == "cortex-m4f" and report["samples"] == 4
+    assert report["max_abs_diff"] <= 1e-2 and report["status_mismatches"] == 0
+    assert report["same_precision"]["identical_commands"]
+    assert 0 < report["instructions"]["median"] <= report["instructions"]["max"]
+    assert report["flash_bytes"] <= 128 * 1024 and report["ram_bytes"] <= 32 * 1024
+    assert report["stack_measured_bytes"] <= report["stack_bytes"] <= 1024
+    assert [r["scenario"] for r in report["sample_runs"]] == ["tracking", "pulse"]
+    assert "PASSED" in capsys.readouterr().out
+
+
+def test_firmware_refuses_vectors_of_another_solver(cross, samples):
+    from dataclasses import replace
+
+    from firmware_sim.pil import PilError
+    from firmware_sim.pil.protocol import solve_vectors
+    build = cross[1]
+    other = replace(build.layout, double=not build.layout.double)
+    vectors = solve_vectors(other, samples.x0[:2], samples.ref[:2], samples.reset[:2])
+    with pytest.raises(PilError, match=r"exit status 11 .*made for another solver \(sizes or float type differ\)"):
+        run_firmware(build.elf, build.machine, vectors, other, 2, timeout_s=30)
