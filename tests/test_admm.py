@@ -1,0 +1,133 @@
+"""The numpy reference ADMM: its linear algebra against dense numpy, its answers against OSQP."""
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from codegen.admm import (AdmmReference, AdmmSettings, SOLVED, adapt_level, build_admm_data, gamma_transpose,
+                          gamma_times, rho_ladder, riccati_solve)
+from codegen.tune import admm_dense, ladder_inverses, row_rho, sample_instances
+from firmware_sim.sil import OsqpOracle
+
+SETTINGS = AdmmSettings(rho_input=0.1, rho_state=30.0, eps_abs=1e-5, eps_rel=1e-6, max_iter=1000, soft_weight=1000.0)
+
+
+def _K(qp, s, factor):
+    prob = qp.prob
+    rho = row_rho(prob, s, factor)
+    return qp.P + s.sigma * np.eye(prob.n) + qp.C.T @ (rho[:, None] * qp.C)
+
+
+def test_riccati_solve_equals_dense_K_solve(qp, prob, rng):
+    data = build_admm_data(prob, SETTINGS)
+    for level, factor in enumerate(rho_ladder(SETTINGS)):
+        g = rng.normal(size=(prob.horizon, prob.nu))
+        h = rng.normal(size=(prob.horizon, prob.nx)) * 100
+        U, X = riccati_solve(data.admm[level], prob.A, prob.B, g, h)
+        U_dense = np.linalg.solve(_K(qp, SETTINGS, factor), g.ravel() + qp.Gamma.T @ h.ravel())
+        assert np.abs(U.ravel() - U_dense).max() < 1e-9 * np.abs(U_dense).max()
+        assert np.abs(X.ravel() - qp.Gamma @ U.ravel()).max() < 1e-12 * max(1.0, np.abs(X).max())
+
+
+def test_exact_factor_gives_unconstrained_optimum(qp, prob, rng):
+    data = build_admm_data(prob, SETTINGS)
+    x0 = rng.uniform(0.1 * prob.x_min, 0.1 * prob.x_max)
+    ref = np.zeros((prob.horizon, prob.nx))
+    q, _, _ = qp.vectors(x0, ref)
+    # P U = -q  with  q = Gamma' c  <=>  g = 0, h = -c
+    c = (qp.Qbar @ (qp.Phi @ x0 - ref.ravel())).reshape(prob.horizon, prob.nx) * 2
+    U, _ = riccati_solve(data.exact, prob.A, prob.B, np.zeros((prob.horizon, prob.nu)), -c)
+    assert np.allclose(U.ravel(), np.linalg.solve(qp.P, -q), rtol=1e-9, atol=1e-10)
+
+
+def test_gamma_products(qp, prob, rng):
+    v = rng.normal(size=(prob.horizon, prob.nx))
+    U = rng.normal(size=(prob.horizon, prob.nu))
+    assert np.allclose(gamma_transpose(prob.A, prob.B, v).ravel(), qp.Gamma.T @ v.ravel(), atol=1e-13)
+    assert np.allclose(gamma_times(prob.A, prob.B, U).ravel(), qp.Gamma @ U.ravel(), atol=1e-13)
+
+
+def test_adapt_level_is_osqp_rule_on_the_ladder(rng):
+    """Nearest ladder level to log10(rho * sqrt(ratio)), computed independently with log/sqrt."""
+    levels = 5
+    for _ in range(500):
+        level = int(rng.integers(0, levels))
+        prim, dual = 10 ** rng.uniform(-8, 2, 2)
+        ps, ds = 10 ** rng.uniform(-2, 4, 2)
+        ratio = np.sqrt((prim / ps) / (dual / ds))
+        target = level + np.log10(ratio)
+        expected = int(np.clip(np.floor(target + 0.5), 0, levels - 1))
+        if abs((target + 0.5) - np.round(target + 0.5)) < 1e-9:
+            continue  # exactly on a boundary: either side is right
+        assert adapt_level(level, levels, prim, ps, dual, ds) == expected
+
+
+def test_reference_admm_matches_osqp(qp, prob):
+    """Cold solves on the check distribution: within 1e-2 N of OSQP (eps 1e-10, polished)."""
+    ref = AdmmReference(build_admm_data(prob, SETTINGS))
+    oracle = OsqpOracle(qp, eps=1e-10)
+    worst = 0.0
+    for inst in sample_instances(prob, 8, seed=11):
+        ref.reset()
+        res = ref.solve(inst.x0 + prob.x_trim, inst.ref + prob.x_trim)
+        U_star, status, _ = oracle.solve(inst.x0, inst.ref)
+        assert res.status == SOLVED and status == "solved"
+        worst = max(worst, np.abs(res.U - prob.u_trim - U_star).max())
+    assert worst < 1e-2
+
+
+def test_tight_tolerance_converges_to_the_nominal_qp(qp, prob):
+    """ADMM converges to the QP's optimum, not a rho-shifted one: tighten eps, error vanishes."""
+    s = replace(SETTINGS, eps_abs=1e-11, eps_rel=1e-11, max_iter=20000)
+    ref = AdmmReference(build_admm_data(prob, s))
+    oracle = OsqpOracle(qp, eps=1e-10)
+    inst = sample_instances(prob, 1, seed=3)[0]
+    res = ref.solve(inst.x0 + prob.x_trim, inst.ref + prob.x_trim)
+    U_star, _, _ = oracle.solve(inst.x0, inst.ref)
+    assert np.abs(res.U - prob.u_trim - U_star).max() < 1e-7
+
+
+def test_dense_twin_follows_the_reference(qp, prob):
+    """The dense ADMM used offline for tuning takes the same steps as the Riccati reference."""
+    data = build_admm_data(prob, SETTINGS)
+    ref = AdmmReference(data)
+    Kinvs = ladder_inverses(qp, SETTINGS)
+    s = replace(SETTINGS, unconstrained_shortcut=False)
+    ref_ns = AdmmReference(build_admm_data(prob, s))
+    for inst in sample_instances(prob, 3, seed=5):
+        q, l, u = qp.vectors(inst.x0, inst.ref)
+        x, it, ok, _, _ = admm_dense(qp, SETTINGS, q, l, u, Kinvs)
+        ref_ns.reset()
+        res = ref_ns.solve(inst.x0 + prob.x_trim, inst.ref + prob.x_trim)
+        assert ok and res.iterations == it
+        assert np.abs(np.clip(x, np.tile(prob.u_min, prob.horizon), np.tile(prob.u_max, prob.horizon))
+                      - (res.U - prob.u_trim).ravel()).max() < 1e-7
+    assert ref is not None
+
+
+def test_soft_state_bounds_keep_an_infeasible_state_solvable(prob):
+    """A state far outside its bounds: the hard QP is infeasible, the soft one still solves."""
+    ref = AdmmReference(build_admm_data(prob, SETTINGS))
+    x0 = prob.x_trim + 2.0 * prob.x_max            # every state at twice its bound
+    res = ref.solve(x0, np.tile(prob.x_trim, (prob.horizon, 1)))
+    assert res.status in (SOLVED, 1)
+    lo, hi = prob.u_min + prob.u_trim, prob.u_max + prob.u_trim
+    assert np.all(res.U >= lo) and np.all(res.U <= hi) and np.all(np.isfinite(res.U))
+
+
+def test_warm_start_saves_iterations_in_closed_loop(prob):
+    """Along a closed loop from a disturbed state, warm starts (shifted previous solution) need
+    fewer iterations in total than cold starts of the same QPs."""
+    s = replace(SETTINGS, unconstrained_shortcut=False)
+    warm_ref, cold_ref = AdmmReference(build_admm_data(prob, s)), AdmmReference(build_admm_data(prob, s))
+    x = 0.4 * prob.x_max
+    target = np.tile(prob.x_trim, (prob.horizon, 1))
+    warm_total = cold_total = 0
+    for _ in range(8):
+        res = warm_ref.solve(x + prob.x_trim, target)
+        cold_ref.reset()
+        cold = cold_ref.solve(x + prob.x_trim, target)
+        warm_total += res.iterations
+        cold_total += cold.iterations
+        x = prob.A @ x + prob.B @ (res.u - prob.u_trim)
+    assert warm_total < 0.8 * cold_total
