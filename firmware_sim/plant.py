@@ -45,31 +45,45 @@ class Plant:
         if self.rotor_force is None:
             self.rotor_force = np.array([self.robot.hover_lift] * 4 + [0.0, 0.0])
 
-    def _derivative(self, t: float, y: np.ndarray, command: np.ndarray, disturbance: Disturbance) -> np.ndarray:
-        state, force = y[:12], y[12:]
-        torque, fb = disturbance(t, state)
+    def _derivative(self, state: np.ndarray, force: np.ndarray, torque: np.ndarray, fb: np.ndarray) -> np.ndarray:
         applied = self.thrust_scale * force
-        dstate = rigid_body_derivative(self.robot, state, applied, ext_torque=torque, ext_force_body=fb,
-                                       inertia=self.inertia, mass=self.mass)
+        return rigid_body_derivative(self.robot, state, applied, ext_torque=torque, ext_force_body=fb,
+                                     inertia=self.inertia, mass=self.mass)
+
+    def _lagged_force(self, start: np.ndarray, command: np.ndarray, s: float) -> np.ndarray:
+        """The rotor forces s seconds into a step that began at ``start`` under the held command:
+        the first-order lag solved exactly (stable for any time constant, where RK4 on the lag
+        diverges once the sub-step exceeds ~2.8 time constants)."""
         lag = self.variation.rotor_lag_s
-        dforce = (command - force) / lag if lag > 0 else np.zeros(6)
-        return np.concatenate([dstate, dforce])
+        if lag <= 0:
+            return command
+        return command + (start - command) * np.exp(-s / lag)
 
     def step(self, t: float, command: np.ndarray, ts: float, disturbance: Disturbance = no_disturbance) -> None:
-        """Advance by ts under a zero-order-held command (RK4 with ``substeps`` sub-steps)."""
+        """Advance by ts under a zero-order-held command (RK4 with ``substeps`` sub-steps for the
+        rigid body; the rotor lag, linear, in closed form)."""
         command = np.asarray(command, dtype=float)
         if self.variation.rotor_lag_s <= 0:
             self.rotor_force = command.copy()
-        y = np.concatenate([self.state, self.rotor_force])
+        start = np.asarray(self.rotor_force, dtype=float).copy()
+        y = self.state
         h = ts / self.substeps
         for i in range(self.substeps):
-            ti = t + i * h
-            k1 = self._derivative(ti, y, command, disturbance)
-            k2 = self._derivative(ti + h / 2, y + h / 2 * k1, command, disturbance)
-            k3 = self._derivative(ti + h / 2, y + h / 2 * k2, command, disturbance)
-            k4 = self._derivative(ti + h, y + h * k3, command, disturbance)
+            s = i * h
+            ti = t + s
+            f0 = self._lagged_force(start, command, s)
+            fm = self._lagged_force(start, command, s + h / 2)
+            f1 = self._lagged_force(start, command, s + h)
+            # the disturbance is sampled at the sub-step's midpoint and held over it, so a pulse
+            # on [3.00, 3.25) acts on exactly the sub-steps inside that interval
+            torque, fb = disturbance(ti + h / 2, y)
+            k1 = self._derivative(y, f0, torque, fb)
+            k2 = self._derivative(y + h / 2 * k1, fm, torque, fb)
+            k3 = self._derivative(y + h / 2 * k2, fm, torque, fb)
+            k4 = self._derivative(y + h * k3, f1, torque, fb)
             y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        self.state, self.rotor_force = y[:12], y[12:]
+        self.state = y
+        self.rotor_force = np.array(self._lagged_force(start, command, ts), dtype=float)
 
     def attitude(self) -> np.ndarray:
         """The MPC's state [φ, θ, ψ, φ̇, θ̇, ψ̇] (Euler rates from body rates, eq 4)."""

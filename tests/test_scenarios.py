@@ -53,10 +53,8 @@ def test_pulse_delivers_its_impulse_to_the_plant_and_nothing_outside(config):
         t = k * HOVER_STEPS_TS
         plant.step(t, hover(robot), HOVER_STEPS_TS, scen.disturbance)
         momentum[k + 1] = np.linalg.norm(J * plant.state[9:12])
-    assert momentum[299] == 0.0                          # nothing up to t = 2.99 s
-    # The RK4 stage at the end of the step [2.99, 3.00] samples the torque at t = 3.00 (weight h/6):
-    h = HOVER_STEPS_TS / plant.substeps
-    assert momentum[300] <= np.linalg.norm(p.torque) * h / 6 * (1 + 1e-9)
+    # nothing up to t = 3.00 s: the plant samples a disturbance at each sub-step's midpoint
+    assert momentum[300] == 0.0
     # The whole impulse by t = 3.25 s (to the body's rotation during the pulse, ~1e-9):
     assert momentum[325] == pytest.approx(impulse, rel=1e-7)
     for k in range(326, 341):                                 # torque-free afterwards

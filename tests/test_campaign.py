@@ -1,0 +1,323 @@
+"""Monte Carlo campaigns on Dask: a 20-sample LocalCluster campaign through the CLI, replay of
+one sample alone, --workers 1 vs 2, a worker killed mid-campaign, and a scheduler and workers
+started separately (`dask scheduler`, `dask worker`) on loopback.
+
+Flights are short (2.5 s) and the saw acts early and far sideways, so that a small campaign
+has passing, failing and diverging samples."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.stats import binomtest
+
+from codegen.cli import main
+from codegen.robot import ConfigError, load_robot
+from firmware_sim import campaign as cp
+
+SECONDS = "2.5"
+SEED = 11
+TEST_TOML = """
+[sensing]
+delay_steps = 0
+[pulse]
+start_s = [1.0, 2.0]
+[saw]
+start_s = 0.5
+stop_s = 2.5
+yaw_deg = [0.0, 30.0]
+[pass]
+rms_error_deg = [3.0, 3.0, 15.0]
+"""
+
+
+@pytest.fixture(scope="module")
+def campaign_toml(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("campaign_toml") / "short.toml"
+    path.write_text(TEST_TOML)
+    return path
+
+
+def _run(args: list[str]) -> int:
+    return main(["campaign", "--seed", str(SEED), "--seconds", SECONDS] + args)
+
+
+@pytest.fixture(scope="module")
+def local_campaign(tmp_path_factory, campaign_toml, config, generated):
+    """20 samples on a LocalCluster of 2 single-threaded workers, through the CLI.  The session's
+    generated folder (same robot, double) saves generating the nominal C once more."""
+    cp.nominal_controller(config, "double", folder=generated.out_dir)
+    out = tmp_path_factory.mktemp("campaign") / "c20"
+    assert _run(["--samples", "20", "--workers", "2", "--campaign-toml", str(campaign_toml), "--out", str(out)]) == 0
+    return out, json.loads((out / "campaign.json").read_text())
+
+
+def _metrics_by_index(rows):
+    return {r["index"]: (r["params"], r["metrics"], r["passed"]) for r in rows}
+
+
+# --------------------------------------------------------------------------- no cluster
+def test_shipped_ranges_are_the_issue_s():
+    spec = cp.load_campaign()
+    d = dict(spec.draws)
+    assert all((d[f"inertia_scale_{a}"].low, d[f"inertia_scale_{a}"].high) == (0.7, 1.3) for a in "xyz")
+    assert (d["mass_scale"].low, d["mass_scale"].high) == (0.9, 1.1)
+    assert all((d[f"thrust_scale_{i}"].low, d[f"thrust_scale_{i}"].high) == (0.9, 1.1) for i in range(1, 7))
+    assert (d["rotor_lag_s"].low, d["rotor_lag_s"].high) == (0.0, 0.04)
+    assert not d["angle_noise_deg"].varies and d["angle_noise_deg"].low == 0.1
+    assert not d["rate_noise_deg_s"].varies and d["rate_noise_deg_s"].low == 0.5
+    assert d["delay_steps"].choice == (0.0, 1.0)
+    assert spec.rms_error_deg == (1.0, 1.0, 1.0) and spec.seconds == 10.0 and spec.max_iterations is None
+
+
+@pytest.mark.parametrize("text, message", [
+    ("[plant]\ninertia_scale = [1.3, 0.7]\n", "low 1.3 is above high 0.7"),
+    ("[plant]\nmass_scale = [0.0, 1.1]\n", "[plant] mass_scale: every value must be > 0"),
+    ("[plant]\nwind = 3\n", "[plant] unknown key 'wind'"),
+    ("[sensing]\ndelay_steps = [0, 2]\n", "whole control steps"),
+    ("[pass]\nmax_iterations = \"many\"\n", "expected \"cap\" or a whole number"),
+    ("[flight]\nseconds = 0.5\n", "more than 1 s"),
+    ("[weather]\nrain = 1\n", "unknown table [weather]"),
+])
+def test_bad_campaign_file_is_one_line(tmp_path, text, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        cp.load_campaign(path)
+    assert message in str(err.value) and str(path) in str(err.value) and "\n" not in str(err.value)
+
+
+def test_draws_depend_on_seed_and_index_only():
+    spec = cp.load_campaign()
+    a = cp.draw_parameters(spec, 5, 17)
+    assert a == cp.draw_parameters(spec, 5, 17)
+    assert a != cp.draw_parameters(spec, 5, 18) and a != cp.draw_parameters(spec, 6, 17)
+    for name, d in spec.draws:
+        v = a[name]
+        assert (v in d.choice) if d.choice else (d.low <= v <= d.high), name
+    # another range for one parameter leaves every other draw of the sample as it was
+    raw = json.loads(json.dumps(spec.record))
+    raw["pulse"]["scale"] = [2.0, 3.0]
+    b = cp.draw_parameters(cp.parse_campaign(raw), 5, 17)
+    assert 2.0 <= b["pulse_scale"] <= 3.0
+    assert {k: v for k, v in b.items() if k != "pulse_scale"} == {k: v for k, v in a.items() if k != "pulse_scale"}
+
+
+@pytest.mark.parametrize("k, n", [(0, 20), (13, 20), (20, 20), (612, 1000), (999, 1000)])
+def test_wilson_interval_matches_scipy(k, n):
+    ci = binomtest(k, n).proportion_ci(0.95, method="wilson")
+    lo, hi = cp.wilson_interval(k, n)
+    assert abs(lo - ci.low) < 1e-12 and abs(hi - ci.high) < 1e-12
+
+
+def test_saw_direction_rotation():
+    # pitch tilts body X towards -Z (right-handed about Y), yaw then turns it towards +Y
+    assert np.allclose(cp._saw_direction((1, 0, 0), 90.0, 0.0), (0, 0, -1), atol=1e-12)
+    assert np.allclose(cp._saw_direction((1, 0, 0), 0.0, 90.0), (0, 1, 0), atol=1e-12)
+    d = cp._saw_direction((2, 0, 0), 10.0, -2.0)
+    assert math.isclose(np.linalg.norm(d), 1.0, rel_tol=1e-12)
+
+
+def test_cli_errors_are_one_line(tmp_path, capsys):
+    cases = [
+        (["--samples", "0", "--out", str(tmp_path / "x")], "--samples 0: must be positive"),
+        (["--scheduler", "tcp://127.0.0.1:1", "--workers", "2", "--out", str(tmp_path / "x")], "--workers sets"),
+        (["--scheduler", "127.0.0.1", "--out", str(tmp_path / "x")], "expected 'local' or tcp://HOST:PORT"),
+        (["--campaign-toml", str(tmp_path / "none.toml"), "--out", str(tmp_path / "x")], "campaign file not found"),
+    ]
+    for args, message in cases:
+        assert main(["campaign"] + args) == 2
+        err = capsys.readouterr().err
+        assert message in err and err.count("\n") == 1, err
+    busy = tmp_path / "busy"
+    busy.mkdir()
+    (busy / "notes.txt").write_text("keep me")
+    assert main(["campaign", "--samples", "1", "--out", str(busy)]) == 2
+    assert "holds no campaign.json" in capsys.readouterr().err
+    assert [p.name for p in busy.iterdir()] == ["notes.txt"]
+    assert not (tmp_path / "x").exists()
+
+
+# --------------------------------------------------------------------------- on a LocalCluster
+def test_local_campaign_outputs(local_campaign, campaign_toml):
+    out, doc = local_campaign
+    rows = doc["samples"]
+    assert [r["index"] for r in rows] == list(range(20))
+    assert doc["seed"] == SEED and doc["run"]["workers"] == 2 and doc["run"]["scheduler"] == "local"
+    spec = cp.load_campaign(campaign_toml)
+    ctl = cp.nominal_controller(load_robot())
+    for r in rows:
+        # every sample's parameters are those of (seed, index), whichever worker flew it
+        assert r["params"] == cp.draw_parameters(spec, SEED, r["index"])
+        m = r["metrics"]
+        assert set(m) == {"scenario", "steps", "seconds", "diverged", "rms_error_deg", "max_error_deg",
+                          "iterations", "input_bound_violation", "status_counts"}
+        assert sum(v for k, v in m["status_counts"].items() if k != "diverged") == m["steps"]
+        assert m["diverged"] or m["steps"] == 250
+        expect = (not m["diverged"] and all(m["rms_error_deg"][a] is not None and m["rms_error_deg"][a] <= limit
+                                            for a, limit in zip(cp.AXES, (3.0, 3.0, 15.0)))
+                  and m["input_bound_violation"] <= 1e-6 and set(m["status_counts"]) == {"solved"}
+                  and m["iterations"]["max"] <= ctl.max_iter)
+        assert r["passed"] == expect, r
+    passed = sum(r["passed"] for r in rows)
+    assert 0 < passed < 20, "the test campaign should have passing and failing samples"
+    assert any(r["metrics"]["diverged"] for r in rows), "and a diverging one"
+    agg = doc["aggregate"]
+    assert agg["passed"] == passed and agg["pass_rate"] == passed / 20
+    ci = binomtest(passed, 20).proportion_ci(0.95, method="wilson")
+    assert np.allclose(agg["pass_rate_ci95"], [ci.low, ci.high], atol=1e-12)
+    yaw = [r["metrics"]["rms_error_deg"]["yaw"] for r in rows if r["metrics"]["rms_error_deg"]["yaw"] is not None]
+    assert math.isclose(agg["percentiles"]["rms_error_deg"]["yaw"]["p90"], float(np.percentile(yaw, 90)))
+    assert agg["percentiles"]["rms_error_deg"]["yaw"]["missing"] == 20 - len(yaw)
+    worst = agg["worst"]["iterations.max"][0]
+    assert worst["value"] == max(r["metrics"]["iterations"]["max"] for r in rows)
+    assert rows[worst["index"]]["metrics"]["iterations"]["max"] == worst["value"]
+    assert agg["failed_indices"] == [r["index"] for r in rows if not r["passed"]]
+    # the sideways saw is what fails these flights: it must come out as the most influential
+    assert agg["influence"][0]["parameter"] == "saw_yaw_deg"
+    series = np.load(out / "error_series.npz")
+    assert series["error_deg"].shape == (20, 25, 3) and list(series["index"]) == list(range(20))
+    env = agg["error_envelope_deg"]
+    assert np.allclose(env["yaw"]["max"], series["error_deg"][:, :, 2].max(axis=0))
+    for name in ("rms_histogram.png", "error_envelope.png", "pass_fail_scatter.png"):
+        assert (out / name).stat().st_size > 10_000, name
+    md = (out / "campaign.md").read_text()
+    assert f"**Pass rate {passed / 20:.3f}**" in md and "saw_yaw_deg" in md
+    assert not list(out.parent.glob(".c20.tmp-*"))
+
+
+def test_replay_gives_the_same_metrics(local_campaign, tmp_path, capsys):
+    out, doc = local_campaign
+    failed = [r for r in doc["samples"] if not r["passed"]]
+    gentlest = min((r for r in doc["samples"] if r["passed"]), key=lambda r: r["rms_over_threshold"])
+    # as the campaign flew it (no OSQP), and with the per-step OSQP cross-check of `mpcgen simulate`
+    for row, extra in ((failed[0], ["--no-osqp"]), (gentlest, [])):
+        dest = tmp_path / f"sample_{row['index']}.json"
+        rc = main(["simulate", "--campaign", str(out / "campaign.json"), "--sample", str(row["index"]),
+                   "--json", str(dest)] + extra)
+        assert rc == 0
+        assert "identical to the campaign's row" in capsys.readouterr().out
+        got = json.loads(dest.read_text())
+        assert {k: got[k] for k in row["metrics"]} == row["metrics"]
+        assert got["campaign"]["params"] == row["params"] and got["campaign"]["passed"] == row["passed"]
+        assert set(got["solve_time_us"]) == {"median", "p99", "max"}
+        if extra:
+            assert got["osqp_compared_steps"] == 0
+        else:
+            assert got["osqp_compared_steps"] == row["metrics"]["steps"] and got["osqp_max_abs_diff"] < 1e-3
+    assert main(["simulate", "--campaign", str(out / "campaign.json"), "--sample", "20", "--json",
+                 str(tmp_path / "none.json")]) == 2
+    assert "has samples 0..19" in capsys.readouterr().err
+
+
+def test_one_worker_gives_the_same_samples_as_two(local_campaign, campaign_toml, tmp_path):
+    _, doc2 = local_campaign
+    out = tmp_path / "w1"
+    assert _run(["--samples", "8", "--workers", "1", "--campaign-toml", str(campaign_toml), "--out", str(out)]) == 0
+    doc1 = json.loads((out / "campaign.json").read_text())
+    assert doc1["run"]["workers"] == 1
+    one = _metrics_by_index(doc1["samples"])
+    two = _metrics_by_index(doc2["samples"])
+    assert one == {i: two[i] for i in range(8)}
+
+
+def test_killed_worker_every_sample_exactly_once(local_campaign, campaign_toml):
+    from distributed import Client
+    _, ref = local_campaign
+    controller = cp.nominal_controller(load_robot())
+    plan = cp.make_plan(cp.load_campaign(campaign_toml), SEED, float(SECONDS))
+    killed = {}
+    with cp._local_cluster(2) as cluster, Client(cluster) as client:
+        pids = client.run(os.getpid)
+
+        def kill_one(result, done):
+            if done == 3 and not killed:
+                busy = [addr for addr, keys in client.processing().items() if keys]
+                addr = busy[0]
+                os.kill(pids[addr], signal.SIGKILL)
+                killed.update(addr=addr, pid=pids[addr], running=len(client.processing()[addr]))
+
+        results = cp.run_samples(client, controller, plan, range(20), on_result=kill_one, progress=False)
+        assert killed and killed["running"] >= 1
+        assert killed["pid"] not in client.run(os.getpid).values()
+    indices = sorted(r["row"]["index"] for r in results)
+    assert indices == list(range(20))          # every sample present exactly once
+    cp.check_complete(results, 20)
+    assert _metrics_by_index([r["row"] for r in results]) == _metrics_by_index(ref["samples"])
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait_port(port: int, deadline: float) -> None:
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.2)
+    raise AssertionError(f"dask scheduler did not listen on port {port}")
+
+
+def test_campaign_on_a_separately_started_scheduler(local_campaign, campaign_toml, tmp_path):
+    _, ref = local_campaign
+    dask = Path(sys.executable).parent / "dask"
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    log = open(tmp_path / "dask.log", "w")
+    procs = []
+    try:
+        procs.append(subprocess.Popen([str(dask), "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                                       "--no-dashboard"], stdout=log, stderr=log, start_new_session=True))
+        _wait_port(port, time.monotonic() + 60)
+        procs.append(subprocess.Popen([str(dask), "worker", address, "--nworkers", "2", "--nthreads", "1",
+                                       "--host", "127.0.0.1", "--no-dashboard", "--death-timeout", "60"],
+                                      stdout=log, stderr=log, start_new_session=True))
+        out = tmp_path / "remote"
+        assert _run(["--samples", "6", "--scheduler", address, "--campaign-toml", str(campaign_toml),
+                     "--out", str(out)]) == 0
+        doc = json.loads((out / "campaign.json").read_text())
+        assert doc["run"]["scheduler"] == address and doc["run"]["workers"] >= 1
+        two = _metrics_by_index(ref["samples"])
+        assert _metrics_by_index(doc["samples"]) == {i: two[i] for i in range(6)}
+    finally:
+        for p in reversed(procs):
+            p.send_signal(signal.SIGTERM)
+        for p in reversed(procs):
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait(timeout=10)
+        log.close()
+
+
+def test_rotor_lag_is_exact_and_stable_for_any_time_constant(config):
+    """The campaign draws rotor lags down to 0 s: the plant solves the first-order lag in closed
+    form, so a lag far below the RK4 sub-step (2.5 ms) does not diverge (RK4 on the lag itself
+    does beyond ~2.8 lags per sub-step), and the rigid body stays close to a 25x finer solve."""
+    from firmware_sim.plant import Plant, PlantVariation
+    robot = config.robot
+    command = np.array([robot.hover_lift + 3.0, robot.hover_lift - 2.0, robot.hover_lift, robot.hover_lift, 4.0, -4.0])
+    start = np.array([robot.hover_lift] * 4 + [0.0, 0.0])
+    for lag, rel in ((1e-4, 5e-3), (0.004, 1e-5), (0.03, 1e-7)):
+        coarse = Plant(robot, PlantVariation(rotor_lag_s=lag))
+        fine = Plant(robot, PlantVariation(rotor_lag_s=lag), substeps=100)
+        for k in range(20):
+            coarse.step(k * 0.01, command, 0.01)
+            fine.step(k * 0.01, command, 0.01)
+        expect = command + (start - command) * np.exp(-0.01 / lag) ** 20
+        np.testing.assert_allclose(coarse.rotor_force, expect, rtol=0, atol=1e-9)
+        assert np.all(np.isfinite(coarse.state))
+        assert np.abs(coarse.state - fine.state).max() <= rel * np.abs(fine.state).max(), lag
