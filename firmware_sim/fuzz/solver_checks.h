@@ -1,0 +1,137 @@
+/* solver_checks.h: the run-time guarantees of a generated solver (prefix "mpc"), checked after
+ * every call by the sanitizer stress driver (stress_driver.c) and the libFuzzer harness
+ * (fuzz_solver.c).  Header-only; include it once, after nothing else of the solver.
+ *
+ * Guarantees (issue 6, README "Reliability"):
+ *  - the return value is the status, one of MPC_SOLVED .. MPC_NUMERICAL_ERROR;
+ *  - NaN, Inf or |value| > MPC_INPUT_LIMIT anywhere in x0 or ref <=> MPC_INVALID_INPUT, with no
+ *    iteration and exactly the safe command (hover trim) in u and in the whole input sequence;
+ *  - every command and every entry of the input sequence is finite and inside the actuator
+ *    bounds, in every status; u is the first stage of the sequence;
+ *  - the iteration count is within [0, MPC_MAX_ITER] (MPC_MAX_ITER_REACHED: exactly the cap);
+ *  - prim_res, dual_res and objective are finite; the cost trace has one finite entry per
+ *    iteration and nothing is written past it;
+ *  - the inputs x0 and ref are not modified.
+ */
+#ifndef SOLVER_CHECKS_H
+#define SOLVER_CHECKS_H
+
+#include <float.h>
+#include <string.h>
+
+#include "mpc_solver.h"
+#include "mpc_data.h"
+
+#if MPC_FLOAT_IS_DOUBLE
+#define CHECK_REAL_MAX DBL_MAX
+#else
+#define CHECK_REAL_MAX FLT_MAX
+#endif
+
+#define CHECK_TRACE_SENTINEL ((mpc_float)-12345.0)
+
+/* 1 for a finite value (false for NaN and +-Inf). */
+static int check_finite(mpc_float v)
+{
+    return v >= -CHECK_REAL_MAX && v <= CHECK_REAL_MAX;
+}
+
+/* 1 when the solver must accept x0 and ref (every entry finite and within the limit). */
+static int check_input_is_valid(const mpc_float x0[MPC_NX], const mpc_float ref[MPC_NXH])
+{
+    const mpc_float limit = (mpc_float)MPC_INPUT_LIMIT;
+    int i;
+    for (i = 0; i < MPC_NX; ++i) {
+        if (!(x0[i] >= -limit && x0[i] <= limit)) {
+            return 0;
+        }
+    }
+    for (i = 0; i < MPC_NXH; ++i) {
+        if (!(ref[i] >= -limit && ref[i] <= limit)) {
+            return 0;
+        }
+    }
+    return 1;
+}
+
+/* Counts over a run (printed by the stress driver). */
+typedef struct {
+    long solves;            /* calls checked */
+    long status[4];         /* calls per status MPC_SOLVED .. MPC_NUMERICAL_ERROR */
+    long traced;            /* calls through mpc_solve_trace */
+    long resets;            /* mpc_reset calls */
+    int max_iterations;     /* largest info.iterations seen */
+} check_tally;
+
+/* Check one call: x0_copy/ref_copy are the inputs as they were before the call, trace the cost
+ * buffer of MPC_MAX_ITER entries pre-filled with CHECK_TRACE_SENTINEL (or NULL).  Returns NULL
+ * when every guarantee holds, else the first one broken. */
+static const char *check_solve(const mpc_float x0[MPC_NX], const mpc_float ref[MPC_NXH],
+                               const mpc_float x0_copy[MPC_NX], const mpc_float ref_copy[MPC_NXH],
+                               int rc, const mpc_float u[MPC_NU], const mpc_info *info,
+                               const mpc_float *trace, check_tally *tally)
+{
+    const mpc_float *seq = mpc_input_sequence();
+    const int valid = check_input_is_valid(x0_copy, ref_copy);
+    int i;
+    if (memcmp(x0, x0_copy, sizeof(mpc_float) * MPC_NX) != 0 || memcmp(ref, ref_copy, sizeof(mpc_float) * MPC_NXH) != 0) {
+        return "the solver modified its inputs";
+    }
+    if (rc != info->status) {
+        return "return value differs from info.status";
+    }
+    if (rc < MPC_SOLVED || rc > MPC_NUMERICAL_ERROR) {
+        return "unknown status";
+    }
+    if (valid != (rc != MPC_INVALID_INPUT)) {
+        return valid ? "valid input rejected" : "invalid input (NaN, Inf or above the limit) accepted";
+    }
+    if (info->iterations < 0 || info->iterations > MPC_MAX_ITER) {
+        return "iteration count outside [0, MPC_MAX_ITER]";
+    }
+    if (rc == MPC_MAX_ITER_REACHED && info->iterations != MPC_MAX_ITER) {
+        return "MAX_ITER_REACHED before the cap";
+    }
+    if (rc == MPC_INVALID_INPUT && info->iterations != 0) {
+        return "iterations ran on invalid input";
+    }
+    if (!check_finite(info->prim_res) || !check_finite(info->dual_res) || !check_finite(info->objective)) {
+        return "non-finite residual or objective in info";
+    }
+    for (i = 0; i < MPC_NU; ++i) {
+        if (!check_finite(u[i]) || !(u[i] >= mpc_u_lo_abs[i] && u[i] <= mpc_u_hi_abs[i])) {
+            return "command not finite or outside the actuator bounds";
+        }
+        if (u[i] != seq[i]) {
+            return "command differs from the first stage of the input sequence";
+        }
+    }
+    for (i = 0; i < MPC_N; ++i) {
+        const mpc_float v = seq[i];
+        if (!check_finite(v) || !(v >= mpc_u_lo_abs[i % MPC_NU] && v <= mpc_u_hi_abs[i % MPC_NU])) {
+            return "input sequence not finite or outside the actuator bounds";
+        }
+        if ((rc == MPC_INVALID_INPUT || rc == MPC_NUMERICAL_ERROR) && v != mpc_safe_u[i % MPC_NU]) {
+            return "invalid input or numerical error without the safe command";
+        }
+    }
+    if (trace) {
+        for (i = 0; i < MPC_MAX_ITER; ++i) {
+            if (i < info->iterations && rc != MPC_NUMERICAL_ERROR && !check_finite(trace[i])) {
+                return "non-finite cost trace entry";
+            }
+            if (i >= info->iterations && trace[i] != CHECK_TRACE_SENTINEL) {
+                return "cost trace written past info.iterations";
+            }
+        }
+        tally->traced += 1;
+    }
+    tally->solves += 1;
+    tally->status[rc] += 1;
+    if (info->iterations > tally->max_iterations) {
+        tally->max_iterations = info->iterations;
+    }
+    return 0;
+}
+
+#endif /* SOLVER_CHECKS_H */
