@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed-stamp
 OUT ?= out
 TARGET ?= cortex-m4f
 
-.PHONY: all venv test demo report regenerate clean
+.PHONY: all venv test demo regenerate clean
 
 all: test
 
@@ -26,6 +26,7 @@ test: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/mpcgen generate --out $(OUT)/demo/pruning_robot
 	$(BIN)/mpcgen simulate --seconds 10 --json $(OUT)/demo/simulate.json
+	$(BIN)/mpcgen report --out $(OUT)/report
 
 # Regenerate the committed solver for the default robot (a test checks it is up to date).
 regenerate: $(STAMP)
@@ -33,3 +34,7 @@ regenerate: $(STAMP)
 
 clean:
 	rm -rf $(OUT) build .pytest_cache
+
+# Feature fragments (cross-compilation and PIL, benchmarks, fuzzing, campaigns): mk/*.mk.
+# They may use BIN, STAMP, OUT and TARGET from above.
+-include $(wildcard mk/*.mk)

@@ -22,7 +22,14 @@ multiplier, a feasible QP gives the hard-constrained answer, and every state is 
 
 Before ADMM, the exact unconstrained optimum (one Riccati solve with σ = ρ = 0) is tried; if
 it satisfies every bound it *is* the QP's solution (all multipliers zero) and is returned with
-0 iterations.
+0 iterations (residuals reported as 0: no stopping test runs).  With a zero input term that
+solve needs only the closed-loop matrices A − BK_k and BG_k⁻¹ in its backward pass
+(:func:`riccati_solve_exact`), half the work of the general one.
+
+The stopping test (eq 33) follows the C's cost structure: the primal residual ‖Cx − z‖∞ and its
+scale come with the iteration (the C forms them in the forward pass that updates x, z, y); the
+dual residual ‖Px + q + Cᵀy‖∞ costs two adjoint passes and is formed only when the primal test
+passes, at a ρ adaptation and at the iteration cap.  The z-update multiplies by precomputed 1/ρ.
 """
 from __future__ import annotations
 
@@ -81,10 +88,14 @@ def adapt_level(level: int, levels: int, prim: float, prim_scale: float, dual: f
 class RiccatiFactor:
     """Gains of the backward Riccati recursion for one (stage, input) weighting.
 
-    K[k] (nu×nx) and Ginv[k] = (R' + BᵀS_{k+1}B)⁻¹ (nu×nu) for k = 0 … H−1.
+    K[k] (nu×nx) and Ginv[k] = (R' + BᵀS_{k+1}B)⁻¹ (nu×nu) for k = 0 … H−1; for a solve with a
+    zero input term (the exact unconstrained optimum) also the closed loop Acl[k] = A − B K[k]
+    (nx×nx) and LbT[k] = B Ginv[k] (nx×nu), so that d_k = LbT[k]ᵀ s and s ← h + Acl[k]ᵀ s.
     """
     K: np.ndarray
     Ginv: np.ndarray
+    Acl: np.ndarray
+    LbT: np.ndarray
 
 
 def riccati_factor(A: np.ndarray, B: np.ndarray, stage: np.ndarray, terminal: np.ndarray,
@@ -93,6 +104,8 @@ def riccati_factor(A: np.ndarray, B: np.ndarray, stage: np.ndarray, terminal: np
     nx, nu = B.shape
     K = np.zeros((horizon, nu, nx))
     Ginv = np.zeros((horizon, nu, nu))
+    Acl = np.zeros((horizon, nx, nx))
+    LbT = np.zeros((horizon, nx, nu))
     S = terminal
     for k in range(horizon - 1, -1, -1):
         G = input_weight + B.T @ S @ B
@@ -100,9 +113,11 @@ def riccati_factor(A: np.ndarray, B: np.ndarray, stage: np.ndarray, terminal: np
         Gi = np.linalg.inv(G)
         Ginv[k] = 0.5 * (Gi + Gi.T)
         K[k] = Ginv[k] @ (B.T @ S @ A)
-        S = stage + A.T @ S @ (A - B @ K[k])
+        Acl[k] = A - B @ K[k]
+        LbT[k] = B @ Ginv[k]
+        S = stage + A.T @ S @ Acl[k]
         S = 0.5 * (S + S.T)
-    return RiccatiFactor(K=K, Ginv=Ginv)
+    return RiccatiFactor(K=K, Ginv=Ginv, Acl=Acl, LbT=LbT)
 
 
 def riccati_solve(fac: RiccatiFactor, A: np.ndarray, B: np.ndarray, g: np.ndarray,
@@ -120,6 +135,28 @@ def riccati_solve(fac: RiccatiFactor, A: np.ndarray, B: np.ndarray, g: np.ndarra
         if k > 0:
             s = h[k - 1] + A.T @ s - fac.K[k].T @ t
     U = np.empty_like(g)
+    X = np.empty_like(h)
+    x = np.zeros(A.shape[0])
+    for k in range(H):
+        U[k] = d[k] - fac.K[k] @ x
+        x = A @ x + B @ U[k]
+        X[k] = x
+    return U, X
+
+
+def riccati_solve_exact(fac: RiccatiFactor, A: np.ndarray, B: np.ndarray,
+                        h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`riccati_solve` with g = 0 (the unconstrained optimum, h = −c), in the cheaper
+    closed-loop form the C uses: backward d_k = LbT_kᵀ s, s ← h_{k−1} + Acl_kᵀ s (half the work
+    of the general backward pass); forward u_k = d_k − K_k x_k, x ← A x + B u."""
+    H = h.shape[0]
+    d = np.empty((H, B.shape[1]))
+    s = h[H - 1].copy()
+    for k in range(H - 1, -1, -1):
+        d[k] = fac.LbT[k].T @ s
+        if k > 0:
+            s = h[k - 1] + fac.Acl[k].T @ s
+    U = np.empty_like(d)
     X = np.empty_like(h)
     x = np.zeros(A.shape[0])
     for k in range(H):
@@ -161,9 +198,28 @@ class AdmmData:
     input2: np.ndarray        # 2N
     rho_u: np.ndarray         # ρ of the input rows, per ladder level (levels×nu)
     rho_x: np.ndarray         # ρ of the state rows, per ladder level (levels×nx)
+    rho_u_inv: np.ndarray     # 1/ρ_u (the z-update multiplies: no division per iteration)
+    rho_x_inv: np.ndarray     # 1/ρ_x
+    soft_step: np.ndarray     # w/ρ_x, the prox step of the soft state rows, per level (levels×nx)
     admm: list[RiccatiFactor]  # per level: factor of K = P + σI + Cᵀ diag(ρ) C
     exact: RiccatiFactor      # factor of P (the unconstrained optimum)
     safe_u: np.ndarray        # command (absolute) returned on invalid input
+
+
+def input_rho_scale(prob: MpcProblem) -> np.ndarray:
+    """Per-input factor of ρ on the input rows: each input's curvature in the cost (its entry of
+    P's first-stage diagonal, 2(N + Σ_k (A^k B)ᵀ Q_k A^k B)) over the mean.  A weakly acting
+    input (the boosters' differential barely rolls the robot) gets a proportionally small ρ, as
+    OSQP's equilibration would give it; measured: 17 % fewer worst-case iterations and half the
+    error on the check distribution (README, "How rho is chosen")."""
+    d = np.zeros(prob.nu)
+    M = prob.B
+    for k in range(prob.horizon):
+        Qk = prob.QN if k == prob.horizon - 1 else prob.Q
+        d += np.einsum("ij,ik,kj->j", M, Qk, M)
+        M = prob.A @ M
+    p = 2.0 * (np.diag(prob.R) + d)
+    return p / p.mean()
 
 
 def rho_ladder(settings: AdmmSettings) -> np.ndarray:
@@ -174,14 +230,16 @@ def rho_ladder(settings: AdmmSettings) -> np.ndarray:
 def build_admm_data(prob: MpcProblem, settings: AdmmSettings) -> AdmmData:
     nx, nu, H = prob.nx, prob.nu, prob.horizon
     factors = rho_ladder(settings)
-    rho_u = np.array([np.full(nu, settings.rho_input * f) for f in factors])
+    scale = input_rho_scale(prob)
+    rho_u = np.array([settings.rho_input * f * scale for f in factors])
     rho_x = np.array([np.full(nx, settings.rho_state * f) for f in factors])
     stage2, terminal2, input2 = 2.0 * prob.Q, 2.0 * prob.QN, 2.0 * prob.R
     admm = [riccati_factor(prob.A, prob.B, stage2 + np.diag(rx), terminal2 + np.diag(rx),
                            input2 + np.diag(settings.sigma + ru), H) for ru, rx in zip(rho_u, rho_x)]
     exact = riccati_factor(prob.A, prob.B, stage2, terminal2, input2, H)
     return AdmmData(prob=prob, settings=settings, stage2=stage2, terminal2=terminal2, input2=input2,
-                    rho_u=rho_u, rho_x=rho_x, admm=admm, exact=exact, safe_u=prob.u_trim.copy())
+                    rho_u=rho_u, rho_x=rho_x, rho_u_inv=1.0 / rho_u, rho_x_inv=1.0 / rho_x,
+                    soft_step=settings.soft_weight / rho_x, admm=admm, exact=exact, safe_u=prob.u_trim.copy())
 
 
 @dataclass
@@ -213,37 +271,53 @@ class AdmmReference:
         self.y_x = np.zeros((p.horizon, p.nx))
         self.level = self.data.settings.rho_levels // 2
         self.warm = False
+        self.dual_evaluations = 0       # dual residuals formed since the reset (cost accounting)
 
     # -- one home per equation ------------------------------------------------------------
     def _prox_state(self, v: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-        """Proximal step of w·dist(·, [lo, hi]) with parameter ρ_x (soft state rows)."""
-        step = self.data.settings.soft_weight / self.data.rho_x[self.level]
+        """Proximal step of w·dist(·, [lo, hi]) with parameter ρ_x (soft state rows): step w/ρ_x."""
+        step = self.data.soft_step[self.level]
         return np.where(v > hi, np.maximum(hi, v - step), np.where(v < lo, np.minimum(lo, v + step), v))
 
-    def _residuals(self, x, Gx, z_u, z_x, y_u, y_x, c):
-        """Eq (33): primal ‖Cx − z‖∞ and dual ‖Px + q + Cᵀy‖∞ with their relative scales."""
-        d, p = self.data, self.data.prob
+    @staticmethod
+    def _primal_residual(x, Gx, z_u, z_x):
+        """Eq (33), primal part: ‖Cx − z‖∞ and its scale max(‖Cx‖∞, ‖z‖∞) (the C forms them
+        inside the iteration's forward pass)."""
         prim = max(np.abs(x - z_u).max(), np.abs(Gx - z_x).max())
         prim_scale = max(np.abs(x).max(), np.abs(Gx).max(), np.abs(z_u).max(), np.abs(z_x).max())
+        return prim, prim_scale
+
+    def _dual_residual(self, x, Gx, y_u, y_x, q):
+        """Eq (33), dual part: ‖Px + q + Cᵀy‖∞ and its scale max(‖Px‖∞, ‖Cᵀy‖∞, ‖q‖∞), with
+        Px = 2N x + Γᵀ(W Γx) and Cᵀy = y_u + Γᵀ y_x."""
+        d, p = self.data, self.data.prob
         W = np.array(self._weights)
         Px = x @ d.input2.T + gamma_transpose(p.A, p.B, np.einsum("kij,kj->ki", W, Gx))
-        q = gamma_transpose(p.A, p.B, c)
         Cty = y_u + gamma_transpose(p.A, p.B, y_x)
         dual = np.abs(Px + q + Cty).max()
         dual_scale = max(np.abs(Px).max(), np.abs(Cty).max(), np.abs(q).max())
-        return prim, prim_scale, dual, dual_scale
+        return dual, dual_scale
+
+    def _objective_of(self, U: np.ndarray, X: np.ndarray, ref: np.ndarray) -> float:
+        """Eq (9) of the inputs U whose predicted states (deviation, free response included)
+        are X: Σ ½uᵀ(2N)u + ½eᵀW_k e, e = x_k − r_k."""
+        d = self.data
+        J = 0.0
+        for k in range(U.shape[0]):
+            J += 0.5 * float(U[k] @ (d.input2 @ U[k]))
+            e = X[k] - ref[k]
+            J += 0.5 * float(e @ (self._weights[k] @ e))
+        return J
 
     def objective(self, x0: np.ndarray, ref: np.ndarray, U: np.ndarray) -> float:
         """Eq (9): Σ (x_p − r_p)ᵀM(x_p − r_p) + terminal L + Σ u_pᵀ N u_p (deviation U)."""
         p = self.data.prob
-        x = x0.copy()
-        J = 0.0
+        X = np.empty((p.horizon, p.nx))
+        x = x0
         for k in range(p.horizon):
-            J += U[k] @ p.R @ U[k]
             x = p.A @ x + p.B @ U[k]
-            e = x - ref[k]
-            J += e @ (p.QN if k == p.horizon - 1 else p.Q) @ e
-        return float(J)
+            X[k] = x
+        return self._objective_of(U, X, ref)
 
     def _shift_warm_start(self) -> None:
         self.x = np.vstack([self.x[1:], self.x[-1:]])
@@ -283,14 +357,14 @@ class AdmmReference:
         prim = dual = 0.0
         accepted = False
         if s.unconstrained_shortcut:
-            U, X = riccati_solve(d.exact, A, B, np.zeros((H, p.nu)), -c)
+            U, X = riccati_solve_exact(d.exact, A, B, -c)
             if np.all(U >= lo_u) and np.all(U <= hi_u) and np.all(X >= lo_x) and np.all(X <= hi_x):
-                self.x, Gx = U, X
+                self.x, Gx_exact = U, X
                 self.y_u[:] = 0.0
                 self.y_x[:] = 0.0
-                prim, _, dual, _ = self._residuals(U, X, U, X, self.y_u, self.y_x, c)
-                status, accepted = SOLVED, True
+                status, accepted = SOLVED, True     # exact: no stopping test, residuals reported 0
         if not accepted:
+            q = gamma_transpose(A, B, c)
             x = self.x
             Gx = gamma_times(A, B, x)
             z_u = np.clip(x, lo_u, hi_u)
@@ -306,29 +380,44 @@ class AdmmReference:
                 Gx = a * Gxt + (1 - a) * Gx
                 v_u = a * xt + (1 - a) * z_u
                 v_x = a * Gxt + (1 - a) * z_x
-                z_u_new = np.clip(v_u + y_u / rho_u, lo_u, hi_u)
-                z_x_new = self._prox_state(v_x + y_x / rho_x, lo_x, hi_x)
+                z_u_new = np.clip(v_u + y_u * d.rho_u_inv[self.level], lo_u, hi_u)
+                z_x_new = self._prox_state(v_x + y_x * d.rho_x_inv[self.level], lo_x, hi_x)
                 y_u = y_u + rho_u * (v_u - z_u_new)
                 y_x = y_x + rho_x * (v_x - z_x_new)
                 z_u, z_x = z_u_new, z_x_new
                 iterations = it
+                prim, pscale = self._primal_residual(x, Gx, z_u, z_x)
                 if trace:
                     result_trace.append(self.objective(x0, ref, np.clip(x, lo_u, hi_u)))
                 if it % s.check_interval == 0 or it == s.max_iter:
-                    prim, pscale, dual, dscale = self._residuals(x, Gx, z_u, z_x, y_u, y_x, c)
-                    if prim <= s.eps_abs + s.eps_rel * pscale and dual <= s.eps_abs + s.eps_rel * dscale:
-                        status = SOLVED
-                        break
-                    if it % s.adapt_interval == 0:
-                        self.level = adapt_level(self.level, s.rho_levels, prim, pscale, dual, dscale)
+                    # The dual residual costs two adjoint passes: formed only when the primal test
+                    # passes, for the ρ rule, and at the cap (the C does the same).
+                    prim_ok = prim <= s.eps_abs + s.eps_rel * pscale
+                    adapt = it % s.adapt_interval == 0
+                    if prim_ok or adapt or it == s.max_iter:
+                        dual, dscale = self._dual_residual(x, Gx, y_u, y_x, q)
+                        self.dual_evaluations += 1
+                        if prim_ok and dual <= s.eps_abs + s.eps_rel * dscale:
+                            status = SOLVED
+                            break
+                        if adapt:
+                            self.level = adapt_level(self.level, s.rho_levels, prim, pscale, dual, dscale)
             self.x, self.y_u, self.y_x = x, y_u, y_x
         self.warm = True
         U = np.clip(self.x, lo_u, hi_u)
-        if not np.all(np.isfinite(U)):
+
+        def numerical_error() -> SolveResult:
+            # as the C: a non-finite iterate, cost or residual (an overflow that clamping would
+            # hide as a saturated command) gives the safe command and clears the warm start
             self.reset()
             return SolveResult(u=d.safe_u.copy(), U=np.tile(d.safe_u, (H, 1)), status=NUMERICAL_ERROR,
                                iterations=iterations, prim_res=0.0, dual_res=0.0, objective=0.0)
+        if not np.all(np.isfinite(self.x)):
+            return numerical_error()
         U_abs = U + p.u_trim
+        with np.errstate(over="ignore", invalid="ignore"):
+            cost = self._objective_of(U, Gx_exact + free, ref) if accepted else self.objective(x0, ref, U)
+        if not (np.isfinite(cost) and np.isfinite(prim) and np.isfinite(dual)):
+            return numerical_error()
         return SolveResult(u=U_abs[0].copy(), U=U_abs, status=status, iterations=iterations,
-                           prim_res=float(prim), dual_res=float(dual),
-                           objective=self.objective(x0, ref, U), cost_trace=result_trace)
+                           prim_res=float(prim), dual_res=float(dual), objective=cost, cost_trace=result_trace)

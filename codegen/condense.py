@@ -58,14 +58,23 @@ class MpcProblem:
         return (self.nu + self.nx) * self.horizon
 
 
-def is_stabilisable(A: np.ndarray, B: np.ndarray) -> bool:
-    """PBH test: rank [A − λI, B] = nx for every eigenvalue |λ| ≥ 1 of the discrete A."""
+def unsteerable_mode(A: np.ndarray, B: np.ndarray) -> tuple[complex, np.ndarray] | None:
+    """PBH test: the first eigenvalue |λ| ≥ 1 of the discrete A with rank [A − λI, B] < nx, and
+    its left eigenvector w (wᵀA = λwᵀ, wᵀB = 0: the mode no input reaches); None when (A, B)
+    is stabilisable."""
     nx = A.shape[0]
     for lam in np.linalg.eigvals(A):
         if abs(lam) >= 1.0 - 1e-12:
-            if np.linalg.matrix_rank(np.hstack([A - lam * np.eye(nx), B]), tol=1e-9) < nx:
-                return False
-    return True
+            M = np.hstack([A - lam * np.eye(nx), B])
+            if np.linalg.matrix_rank(M, tol=1e-9) < nx:
+                w = np.linalg.svd(M.conj().T)[2][-1].conj()
+                return complex(lam), w
+    return None
+
+
+def is_stabilisable(A: np.ndarray, B: np.ndarray) -> bool:
+    """PBH test: rank [A − λI, B] = nx for every eigenvalue |λ| ≥ 1 of the discrete A."""
+    return unsteerable_mode(A, B) is None
 
 
 def terminal_weight_dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
@@ -90,24 +99,33 @@ def build_problem(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, *,
                   x_min: np.ndarray, x_max: np.ndarray, u_min: np.ndarray, u_max: np.ndarray,
                   QN: np.ndarray | None = None, x_trim: np.ndarray | None = None,
                   u_trim: np.ndarray | None = None, state_names: tuple[str, ...] | None = None,
-                  input_names: tuple[str, ...] | None = None, where: str = "") -> MpcProblem:
-    """Validate and assemble an :class:`MpcProblem`; ``QN=None`` takes the DARE terminal weight."""
+                  input_names: tuple[str, ...] | None = None, where: str = "",
+                  model_field: str = "model", model_hint: str = "") -> MpcProblem:
+    """Validate and assemble an :class:`MpcProblem`; ``QN=None`` takes the DARE terminal weight.
+    Errors start with ``where``; ``model_field`` and ``model_hint`` name what (A, B) came from."""
     A, B, Q, R = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (A, B, Q, R))
     nx, nu = B.shape
     if A.shape != (nx, nx) or Q.shape != (nx, nx) or R.shape != (nu, nu):
         raise ConfigError(f"{where}inconsistent dimensions: A {A.shape}, B {B.shape}, Q {Q.shape}, R {R.shape}")
-    if not is_stabilisable(A, B):
-        raise ConfigError(f"{where}model: (A, B) is not stabilisable: the rotors cannot steer an unstable mode")
+    names = state_names or tuple(f"x{i}" for i in range(nx))
+    mode = unsteerable_mode(A, B)
+    if mode is not None:
+        lam, w = mode
+        along = ", ".join(names[i] for i in np.flatnonzero(np.abs(w) > 0.1 * np.abs(w).max()))
+        lam_text = f"{lam.real:.4g}" if abs(lam.imag) < 1e-12 else f"{lam:.4g}"
+        raise ConfigError(f"{where}{model_field}: (A, B) is not stabilisable: no input reaches the mode along "
+                          f"{along} (eigenvalue {lam_text}, not inside the unit circle){model_hint}")
     check_weights(Q, Q if QN is None else QN, R, where)
     if QN is None:
         QN = terminal_weight_dare(A, B, Q, R)
     vec = lambda v, k: np.asarray(v, dtype=float).reshape(k)  # noqa: E731
     x_min, x_max, u_min, u_max = vec(x_min, nx), vec(x_max, nx), vec(u_min, nu), vec(u_max, nu)
-    for name, lo, hi in (("state", x_min, x_max), ("input", u_min, u_max)):
+    inputs = input_names or tuple(f"u{i}" for i in range(nu))
+    for name, lo, hi, labels in (("state", x_min, x_max, names), ("input", u_min, u_max, inputs)):
         bad = np.flatnonzero(lo > hi)
         if bad.size:
             i = int(bad[0])
-            raise ConfigError(f"{where}{name} bound {i}: lower bound {lo[i]:g} above upper bound {hi[i]:g}")
+            raise ConfigError(f"{where}{name} bound of {labels[i]}: lower bound {lo[i]:g} above upper bound {hi[i]:g}")
     if not (np.all(u_min <= 0) and np.all(u_max >= 0)):
         raise ConfigError(f"{where}input bounds: the trim input lies outside them")
     return MpcProblem(
@@ -134,7 +152,10 @@ def problem_from_config(config: RobotConfig) -> MpcProblem:
     return build_problem(Ad, Bd, Q, R, QN=QN, horizon=mpc.horizon, ts=mpc.ts,
                          x_min=-x_bound, x_max=x_bound, u_min=lo - lin.u_trim, u_max=hi - lin.u_trim,
                          x_trim=lin.x_trim, u_trim=lin.u_trim,
-                         state_names=lin.state_names, input_names=lin.input_names, where=where)
+                         state_names=lin.state_names, input_names=lin.input_names, where=where,
+                         model_field="robot",
+                         model_hint="; the rotor torque map comes from robot.kf, robot.km, robot.inertia, "
+                                    "robot.arm_length, robot.booster_arm")
 
 
 # --------------------------------------------------------------------------- condensing

@@ -6,6 +6,7 @@ atomic move into place.  A failure at any stage leaves the output folder untouch
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -55,13 +56,63 @@ class GenerateOptions:
     prefix: str = "mpc"
 
 
+# P_INPUT_LIMIT: at most this, whatever the problem (see input_limit).
+INPUT_LIMIT_CAP = {False: 1e6, True: 1e9}
+OVERFLOW_HEADROOM = 1e-6     # the largest value a solve may form, as a fraction of the type's maximum
+
+
+def input_limit(prob: MpcProblem, double: bool, source: str = "") -> float:
+    """The largest |x0|, |ref| entry the generated solver accepts (P_INPUT_LIMIT); larger ones,
+    NaN and Inf are rejected before any arithmetic, with the safe command.
+
+    The largest number a solve forms grows with the square of the input.  With L the limit,
+    G = max_k ||A^k||, E = (G + 1)(L + |x_trim|) + sum_k ||A^k B|| |u|max bounds every
+    stage error x_k - r_k of a clamped input sequence, and the eq (9) cost is at most
+    1/2 H nx ||W|| E^2 + 1/2 H nu ||2N|| |u|max^2 (W = 2M, 2L; infinity norms); the residual
+    products of the rho rule are of the same order.  The limit keeps this bound below
+    OVERFLOW_HEADROOM of the float type's largest value, and at most INPUT_LIMIT_CAP: 1e6 in
+    float (its spacing there is 0.06, so larger states carry no digit on the scale of the
+    bounds; and below 2^24) or 1e9 in double.  On the pruning robot (H = 20) the float bound
+    allows 5e11, so 1e6 leaves a factor 3e11 on the largest value; measured with the limit
+    lifted, a float32 solve stays finite up to |x0| = 1e15 and overflows from 1e17 on
+    (tests/test_reliability.py), so the bound is conservative.  A solver that could not even
+    accept states 100 times its bounds is refused."""
+    nx, nu, H = prob.nx, prob.nu, prob.horizon
+    with np.errstate(over="ignore", invalid="ignore"):
+        Ak, growth, input_gain = np.eye(nx), 1.0, 0.0
+        for _ in range(H):
+            input_gain += float(np.abs(Ak @ prob.B).sum(axis=1).max())
+            Ak = prob.A @ Ak
+            growth = max(growth, float(np.abs(Ak).sum(axis=1).max()))
+        weight = max(float(np.abs(2.0 * prob.Q).sum(axis=1).max()), float(np.abs(2.0 * prob.QN).sum(axis=1).max()))
+        u_big = float(np.max(np.maximum(np.abs(prob.u_min), np.abs(prob.u_max))))
+        input_cost = 0.5 * H * nu * float(np.abs(2.0 * prob.R).sum(axis=1).max()) * u_big ** 2
+        budget = OVERFLOW_HEADROOM * float(np.finfo(np.float64 if double else np.float32).max) - input_cost
+        trim = float(np.abs(prob.x_trim).max())
+        if weight > 0:
+            safe = (np.sqrt(2.0 * budget / (H * nx * weight)) - input_gain * u_big) / (growth + 1.0) - trim
+        else:
+            safe = np.inf
+    cap = INPUT_LIMIT_CAP[double]
+    needed = 100.0 * float(np.max(np.maximum(np.abs(prob.x_min), np.abs(prob.x_max))))
+    if not (np.isfinite(growth) and safe >= needed):
+        kind = "double" if double else "float"
+        raise ConfigError(
+            f"{source}: mpc.stage_weight, mpc.terminal_weight: too large for a {kind} solver: "
+            f"states 100x the bounds ({needed:g}) would overflow mid-solve (largest safe |x0|, |ref| "
+            f"{max(float(safe), 0.0):.1e}); use smaller weights or a shorter horizon"
+            + ("" if double else ", or --float double"))
+    return float(min(cap, 10.0 ** np.floor(np.log10(safe))))
+
+
 def solver_settings(config: RobotConfig, qp, double: bool) -> tuple[AdmmSettings, tuple[str, ...]]:
     """Settings from the robot file, with ρ and the soft weight chosen offline."""
     s = config.solver
-    base = AdmmSettings(rho_input=1e-2, rho_state=100.0, sigma=s.sigma, alpha=s.alpha, eps_abs=s.eps_abs,
-                        eps_rel=s.eps_rel, max_iter=s.max_iter, check_interval=s.check_interval,
+    base = AdmmSettings(rho_input=1e-2, rho_state=100.0, sigma=s.sigma, alpha=s.alpha,
+                        eps_abs=s.eps_abs if double else s.eps_abs_float32,
+                        eps_rel=s.eps_rel if double else s.eps_rel_float32, max_iter=s.max_iter, check_interval=s.check_interval,
                         rho_levels=s.rho_levels, adapt_interval=s.adapt_interval,
-                        input_limit=1e6 if not double else 1e9)
+                        input_limit=input_limit(qp.prob, double, config.source))
     if s.rho == "auto":
         choice = choose_rho(qp, base)
         settings = replace(base, rho_input=choice.rho_input, rho_state=choice.rho_state)
@@ -71,12 +122,13 @@ def solver_settings(config: RobotConfig, qp, double: bool) -> tuple[AdmmSettings
         note = ("set in the robot file (solver.rho).",)
     settings = replace(settings, soft_weight=choose_soft_weight(qp, settings))
     note = note + (f"soft state-bound weight {settings.soft_weight:g}: 10x the largest state multiplier on "
-                   "sampled QPs (exact penalty).",)
+                   "sampled QPs (exact penalty).",
+                   f"stopping test every {settings.check_interval} iteration(s) (solver.check_interval): its primal",
+                   "part comes with the iteration's forward pass, its dual part (two adjoint passes) is formed",
+                   "only when the primal part passes, at a rho step and at the cap. Spacing the dual part",
+                   "further was measured with the numpy twin (README, Performance): at most 3 % fewer",
+                   "operations on average and none on the worst step, so every iteration is tested.",)
     return settings, note
-
-
-def _pack_sym(M: np.ndarray) -> np.ndarray:
-    return np.concatenate([M[i, :i + 1] for i in range(M.shape[0])])
 
 
 def data_arrays(data: AdmmData, P: str) -> list[dict]:
@@ -85,21 +137,28 @@ def data_arrays(data: AdmmData, P: str) -> list[dict]:
     nx, nu, H = prob.nx, prob.nu, prob.horizon
     lo_abs = prob.u_min + prob.u_trim
     hi_abs = prob.u_max + prob.u_trim
+    # Layout for speed (templates/mpc_solver.c.j2): every matrix-vector product runs over
+    # contiguous rows, y += M'x (A for A'x, A_T for Ax), so no product needs a reduction; the
+    # symmetric weights and G^-1 are stored full for the same reason.
     spec = [
-        ("A", prob.A.ravel(), f"{P}_NX * {P}_NX", nx, "discrete dynamics A (ZOH), row-major"),
-        ("B", prob.B.ravel(), f"{P}_NX * {P}_NU", nu, "discrete input matrix B (ZOH), row-major"),
-        ("stage2", _pack_sym(data.stage2), f"{P}_NX_PACKED", None, "2M, stage weight (packed)"),
-        ("terminal2", _pack_sym(data.terminal2), f"{P}_NX_PACKED", None, "2L, terminal weight (packed)"),
-        ("input2", _pack_sym(data.input2), f"{P}_NU_PACKED", None, "2N, input weight (packed)"),
+        ("A", prob.A.ravel(), f"{P}_NX * {P}_NX", nx, "discrete dynamics A (ZOH), row-major (for A'x)"),
+        ("A_T", prob.A.T.ravel(), f"{P}_NX * {P}_NX", nx, "A' row-major, i.e. A by columns (for Ax)"),
+        ("B", prob.B.ravel(), f"{P}_NX * {P}_NU", nu, "discrete input matrix B (ZOH), row-major (for B'x)"),
+        ("B_T", prob.B.T.ravel(), f"{P}_NU * {P}_NX", nx, "B' row-major, i.e. B by columns (for Bu)"),
+        ("stage2", data.stage2.ravel(), f"{P}_NX * {P}_NX", nx, "2M, stage weight (symmetric, full)"),
+        ("terminal2", data.terminal2.ravel(), f"{P}_NX * {P}_NX", nx, "2L, terminal weight (symmetric, full)"),
+        ("input2", data.input2.ravel(), f"{P}_NU * {P}_NU", nu, "2N, input weight (symmetric, full)"),
         ("K_admm", np.concatenate([f.K.ravel() for f in data.admm]), f"{P}_RHO_LEVELS * {P}_H * {P}_NU * {P}_NX", nx,
          "per rho level: Riccati gains K_k of K = P + sigma I + C' diag(rho) C, k = 0..H-1"),
-        ("Ginv_admm", np.concatenate([_pack_sym(G) for f in data.admm for G in f.Ginv]),
-         f"{P}_RHO_LEVELS * {P}_H * {P}_NU_PACKED", None,
-         "per rho level: (R' + B'S_{k+1}B)^-1 of the ADMM factor (packed), k = 0..H-1"),
+        ("Ginv_admm", np.concatenate([f.Ginv.ravel() for f in data.admm]),
+         f"{P}_RHO_LEVELS * {P}_H * {P}_NU * {P}_NU", nu,
+         "per rho level: (R' + B'S_{k+1}B)^-1 of the ADMM factor (symmetric, full), k = 0..H-1"),
         ("K_exact", data.exact.K.ravel(), f"{P}_H * {P}_NU * {P}_NX", nx,
          "Riccati gains of P alone (the exact unconstrained optimum)"),
-        ("Ginv_exact", np.concatenate([_pack_sym(G) for G in data.exact.Ginv]), f"{P}_H * {P}_NU_PACKED", None,
-         "(2N + B'S_{k+1}B)^-1 of the exact factor (packed)"),
+        ("Acl_exact", data.exact.Acl.ravel(), f"{P}_H * {P}_NX * {P}_NX", nx,
+         "closed loop A - B K_k of the exact factor, row-major (backward pass: Acl's)"),
+        ("LbT_exact", data.exact.LbT.ravel(), f"{P}_H * {P}_NX * {P}_NU", nu,
+         "B G_k^-1 of the exact factor, row-major (backward pass: d_k = (B G_k^-1)'s)"),
         ("x_min", prob.x_min, f"{P}_NX", None, "state lower bounds (deviation)"),
         ("x_max", prob.x_max, f"{P}_NX", None, "state upper bounds (deviation)"),
         ("u_min", prob.u_min, f"{P}_NU", None, "input lower bounds (deviation from trim)"),
@@ -110,6 +169,10 @@ def data_arrays(data: AdmmData, P: str) -> list[dict]:
         ("x_trim", prob.x_trim, f"{P}_NX", None, "trim state"),
         ("rho_u", data.rho_u.ravel(), f"{P}_RHO_LEVELS * {P}_NU", nu, "ADMM rho of the input rows, per level"),
         ("rho_x", data.rho_x.ravel(), f"{P}_RHO_LEVELS * {P}_NX", nx, "ADMM rho of the state rows, per level"),
+        ("rho_u_inv", data.rho_u_inv.ravel(), f"{P}_RHO_LEVELS * {P}_NU", nu, "1/rho of the input rows, per level"),
+        ("rho_x_inv", data.rho_x_inv.ravel(), f"{P}_RHO_LEVELS * {P}_NX", nx, "1/rho of the state rows, per level"),
+        ("soft_step", data.soft_step.ravel(), f"{P}_RHO_LEVELS * {P}_NX", nx,
+         "prox step SOFT_WEIGHT/rho of the soft state rows, per level"),
         ("safe_u", data.safe_u, f"{P}_NU", None, "command returned on invalid input (absolute)"),
     ]
     return [dict(name=n, values=np.asarray(v, dtype=float), size_expr=e, row=r, doc=d) for n, v, e, r, d in spec]
@@ -131,32 +194,37 @@ def memory_estimate(prob: MpcProblem, double: bool, levels: int = 5) -> dict[str
     """Flash and RAM the solver will need (data + code estimate; workspace + stack)."""
     size = 8 if double else 4
     nx, nu, H = prob.nx, prob.nu, prob.horizon
-    nup, nxp = nu * (nu + 1) // 2, nx * (nx + 1) // 2
     L = levels
-    data = nx * nx + nx * nu + 2 * nxp + nup + (L + 1) * H * (nu * nx + nup) + (2 + L) * nx + (5 + L) * nu
+    # data_arrays: A, A', 2M, 2L; B, B'; 2N; per level K_k, G_k^-1; exact K_k, Acl_k, B G_k^-1;
+    # vectors: 2 state bounds + trim + 3 per level (state); 6 input vectors + 3 per level.
+    data = (4 * nx * nx + 2 * nx * nu + nu * nu + L * H * (nu * nx + nu * nu) + H * (2 * nu * nx + nx * nx)
+            + (3 + 3 * L) * nx + (6 + 2 * L) * nu)
     n, nxh = nu * H, nx * H
-    work = 8 * n + 11 * nxh + nx
+    work = 7 * n + 10 * nxh + nx + 1      # the ws struct of mpc_solver.c
     return {"flash_bytes": data * size + CODE_BYTES_ESTIMATE,
             "ram_bytes": work * size + 3 * max(n, nxh) * size + STACK_BYTES_ESTIMATE}
 
 
-def _check_fit(prob: MpcProblem, target: Target, double: bool, levels: int) -> None:
+def _check_fit(prob: MpcProblem, target: Target, double: bool, levels: int, source: str = "") -> None:
     need = memory_estimate(prob, double, levels)
+    where = f"{source}: " if source else ""
     for key, have in (("flash_bytes", target.flash_bytes), ("ram_bytes", target.ram_bytes)):
         if need[key] > have:
+            memory = "flash" if key == "flash_bytes" else "RAM"
             raise ConfigError(
-                f"mpc.horizon: horizon {prob.horizon} needs about {need[key]} bytes of "
-                f"{key.split('_')[0]} on {target.name}, which has {have}")
+                f"{where}mpc.horizon: horizon {prob.horizon} too large for target {target.name}: "
+                f"the {'double' if double else 'float'} solver needs about {need[key]} bytes of {memory}, "
+                f"the target has {have}")
 
 
-def render_context(config: RobotConfig, prob: MpcProblem, data: AdmmData, target: Target, double: bool,
+def render_context(source_name: str, prob: MpcProblem, data: AdmmData, target: Target, double: bool,
                    prefix: str, rho_note: tuple[str, ...]) -> dict:
     P = prefix.upper()
     arrays = data_arrays(data, P)
     for a in arrays:
         a["rows"] = _rows(a["values"], a["row"], double)
     return dict(
-        p=prefix, P=P, version=__version__, robot_file=Path(config.source).name, target=target,
+        p=prefix, P=P, version=__version__, robot_file=source_name, target=target,
         double=double, nx=prob.nx, nu=prob.nu, horizon=prob.horizon, n=prob.n,
         nu_packed=prob.nu * (prob.nu + 1) // 2, nx_packed=prob.nx * (prob.nx + 1) // 2, ts=prob.ts,
         settings=data.settings, rho_note=rho_note, arrays=arrays,
@@ -168,6 +236,54 @@ def _environment() -> jinja2.Environment:
     return jinja2.Environment(loader=jinja2.FileSystemLoader(str(templates_dir())),
                               undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True,
                               keep_trailing_newline=True, autoescape=False)
+
+
+def check_out_dir(out_dir: str | Path) -> None:
+    """A ConfigError unless ``out_dir`` is (or can be created as) a writable folder.  Probes the
+    nearest existing ancestor by creating and removing a temporary folder in it: permission bits
+    do not stop root, but a path below a regular file, /proc or a read-only mount still fail."""
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ConfigError(f"--out {out_dir}: exists and is not a folder")
+    probe = out_dir
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if not probe.is_dir():
+        raise ConfigError(f"--out {out_dir}: output folder not writable: {probe} is a file, not a folder")
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".mpcgen-probe-", dir=probe))
+    except OSError as err:
+        raise ConfigError(f"--out {out_dir}: output folder not writable: cannot create a folder in {probe}: "
+                          f"{err.strerror}") from None
+
+
+def _write_all(out_dir: Path, rendered: dict[str, str]) -> None:
+    """Write every file to a temporary name first, then rename them all into place: a failure
+    (disk full, file size limit, I/O error) leaves the folder as it was, and removes what this
+    call created."""
+    created: list[Path] = []
+    temps: list[tuple[str, str]] = []
+    try:
+        missing = [d for d in (out_dir, *out_dir.parents) if not d.exists()]
+        for d in reversed(missing):
+            d.mkdir()
+            created.append(d)
+        for name, text in rendered.items():
+            fd, tmp = tempfile.mkstemp(prefix=f".{name}.", dir=out_dir)
+            temps.append((name, tmp))
+            with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
+                fh.write(text)
+            os.chmod(tmp, 0o644)
+    except OSError as err:
+        for _, tmp in temps:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+        for d in reversed(created):
+            with contextlib.suppress(OSError):
+                d.rmdir()
+        raise ConfigError(f"--out {out_dir}: output folder not writable: {err.strerror}") from None
+    for name, tmp in temps:
+        os.replace(tmp, out_dir / name)
 
 
 @dataclass(frozen=True)
@@ -190,7 +306,7 @@ def build(config: RobotConfig, options: GenerateOptions) -> tuple[MpcProblem, Ad
         raise ConfigError(f"--prefix {options.prefix}: must be a lower-case C identifier (letters, digits, _)")
     double = float_type == "double"
     prob = problem_from_config(config)
-    _check_fit(prob, target, double, config.solver.rho_levels)
+    _check_fit(prob, target, double, config.solver.rho_levels, config.source)
     qp = condense(prob)
     settings, note = solver_settings(config, qp, double)
     data = build_admm_data(prob, settings)
@@ -198,44 +314,37 @@ def build(config: RobotConfig, options: GenerateOptions) -> tuple[MpcProblem, Ad
 
 
 def generate(config: RobotConfig, out_dir: str | Path, options: GenerateOptions = GenerateOptions()) -> Generated:
-    """Generate the solver into ``out_dir`` (created or replaced whole; nothing partial)."""
-    out_dir = Path(out_dir)
+    """Generate the solver for a robot file into ``out_dir`` (nothing partial on failure)."""
+    check_out_dir(out_dir)         # fail before the offline work, not after it
     prob, data, target, double, note = build(config, options)
-    parent = out_dir.parent if str(out_dir.parent) else Path(".")
-    if out_dir.exists() and not out_dir.is_dir():
-        raise ConfigError(f"--out {out_dir}: exists and is not a folder")
-    if not parent.exists():
-        try:
-            parent.mkdir(parents=True)
-        except OSError as err:
-            raise ConfigError(f"--out {out_dir}: cannot create its parent folder: {err.strerror}") from None
-    if not os.access(parent, os.W_OK) or (out_dir.exists() and not os.access(out_dir, os.W_OK)):
-        raise ConfigError(f"--out {out_dir}: output folder not writable")
-    ctx = render_context(config, prob, data, target, double, options.prefix, note)
+    return write_solver(out_dir, data, target, double, options.prefix, note,
+                        robot_name=config.robot.name, source_name=Path(config.source).name)
+
+
+def write_solver(out_dir: str | Path, data: AdmmData, target: Target, double: bool, prefix: str,
+                 note: tuple[str, ...], robot_name: str, source_name: str) -> Generated:
+    """Render the ADMM data of any problem (any nx, nu, horizon) and write the files."""
+    out_dir = Path(out_dir)
+    prob = data.prob
+    if not _PREFIX_RE.match(prefix):
+        raise ConfigError(f"--prefix {prefix}: must be a lower-case C identifier (letters, digits, _)")
+    check_out_dir(out_dir)
+    ctx = render_context(source_name, prob, data, target, double, prefix, note)
     env = _environment()
     rendered = {}
     for template, output in MANIFEST:
-        rendered[output.replace("mpc", options.prefix, 1)] = env.get_template(template).render(**ctx)
-    data_name = f"{options.prefix}_data.c"
+        rendered[output.replace("mpc", prefix, 1)] = env.get_template(template).render(**ctx)
+    data_name = f"{prefix}_data.c"
     context_json = {
-        "generator": "mpcgen", "version": __version__, "robot": config.robot.name,
-        "robot_file": Path(config.source).name, "target": target.name,
-        "float": "double" if double else "float", "prefix": options.prefix,
+        "generator": "mpcgen", "version": __version__, "robot": robot_name,
+        "robot_file": source_name, "target": target.name,
+        "float": "double" if double else "float", "prefix": prefix,
         "nx": prob.nx, "nu": prob.nu, "horizon": prob.horizon, "ts": prob.ts,
         "settings": asdict(data.settings), "rho_note": list(note),
         "memory_estimate": memory_estimate(prob, double, data.settings.rho_levels),
         "data_sha256": hashlib.sha256(rendered[data_name].encode()).hexdigest(),
     }
-    rendered[f"{options.prefix}_context.json"] = json.dumps(context_json, indent=2, sort_keys=True) + "\n"
-    try:
-        out_dir.mkdir(exist_ok=True)
-        for name, text in rendered.items():       # each file: temp + rename, never half-written
-            fd, tmp = tempfile.mkstemp(prefix=f".{name}.", dir=out_dir)
-            with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-                fh.write(text)
-            os.chmod(tmp, 0o644)
-            os.replace(tmp, out_dir / name)
-    except OSError as err:
-        raise ConfigError(f"--out {out_dir}: could not write: {err.strerror}") from None
-    return Generated(out_dir=out_dir, prefix=options.prefix, data=data, target=target, double=double,
+    rendered[f"{prefix}_context.json"] = json.dumps(context_json, indent=2, sort_keys=True) + "\n"
+    _write_all(out_dir, rendered)
+    return Generated(out_dir=out_dir, prefix=prefix, data=data, target=target, double=double,
                      files=tuple(sorted(rendered)))

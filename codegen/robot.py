@@ -73,6 +73,8 @@ class SolverSettings:
     check_interval: int
     rho_levels: int = 5
     adapt_interval: int = 25
+    eps_abs_float32: float = 1e-5
+    eps_rel_float32: float = 1e-6
 
 
 @dataclass(frozen=True)
@@ -120,7 +122,7 @@ _SCHEMA: dict[str, dict[str, tuple[Any, Any]]] = {
         "inertia": (("floats", 3), _positive),
         "gravity": ("float", _positive),
         "kf": ("float", _positive),
-        "km": ("float", _positive),
+        "km": ("float", _nonneg),     # 0: no reaction torque, yaw unsteerable (stabilisability check)
         "rotor_inertia": ("float", _nonneg),
         "air_density": ("float", _nonneg),
         "drag_coefficient": ("float", _nonneg),
@@ -147,6 +149,8 @@ _SCHEMA: dict[str, dict[str, tuple[Any, Any]]] = {
         "sigma": ("float", _positive),
         "rho": ("auto|floats2", _positive),
         "check_interval": ("int", _positive),
+        "eps_abs_float32": ("float", _positive),
+        "eps_rel_float32": ("float", _nonneg),
         "rho_levels": ("int", _positive),
         "adapt_interval": ("int", _positive),
     },
@@ -235,7 +239,7 @@ def _check_consistency(config: RobotConfig) -> None:
             f"{r.hover_lift:.2f} N per lift rotor, outside [{lo}, {hi}] N")
     blo, bhi = r.booster_force
     if not blo <= 0.0 <= bhi:
-        raise ConfigError(f"{src}: robot.booster_force: hover needs 0 N from the boosters, outside [{blo}, {bhi}] N")
+        raise ConfigError(f"{src}: robot.booster_force: hover infeasible: needs 0 N from each booster, outside [{blo}, {bhi}] N")
 
 
 def load_robot(path: str | Path | None = None) -> RobotConfig:

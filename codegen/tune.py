@@ -1,8 +1,11 @@
 """Offline choices made at generation time: ρ (per row group) and the soft-penalty weight.
 
 The choice runs the ADMM on sampled QPs (deterministic seed, so generation stays
-byte-reproducible).  For speed it uses :func:`admm_dense`, the same iteration written with
-the dense condensed matrices (K⁻¹, Γ, P); a test checks it against the Riccati reference.
+byte-reproducible): random states of the `mpcgen check` distribution solved cold, and the same
+references flown from hover, solved warm step after step; the candidate with the fewest
+iterations in the worst case wins (a flight computer's period has to hold the worst step).
+For speed it uses :func:`admm_dense`, the same iteration written with the dense condensed
+matrices (K⁻¹, Γ, P); a test checks it against the Riccati reference.
 """
 from __future__ import annotations
 
@@ -10,7 +13,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .admm import AdmmSettings, adapt_level, rho_ladder
+from .osqp_quiet import quiet_stdout
+from .admm import AdmmSettings, adapt_level, input_rho_scale, rho_ladder
 from .condense import CondensedQP, MpcProblem
 
 
@@ -48,54 +52,65 @@ def ladder_inverses(qp: CondensedQP, settings: AdmmSettings) -> list[np.ndarray]
 
 
 def row_rho(prob: MpcProblem, settings: AdmmSettings, factor: float) -> np.ndarray:
-    return np.concatenate([np.full(prob.n, settings.rho_input * factor),
+    """ρ of every constraint row at one ladder level, as build_admm_data lays it out."""
+    return np.concatenate([np.tile(settings.rho_input * factor * input_rho_scale(prob), prob.horizon),
                            np.full(prob.nx * prob.horizon, settings.rho_state * factor)])
 
 
 def admm_dense(qp: CondensedQP, settings: AdmmSettings, q: np.ndarray, l: np.ndarray, u: np.ndarray,
                Kinvs: list[np.ndarray] | None = None, x: np.ndarray | None = None,
-               y: np.ndarray | None = None, level: int | None = None):
-    """ADMM (the algorithm of :mod:`codegen.admm`, ρ ladder included) with dense matrices,
-    from (x, y, level) or cold.  Returns (x, iterations, converged, y, level)."""
+               y: np.ndarray | None = None, level: int | None = None, stats: dict | None = None):
+    """ADMM (the algorithm of :mod:`codegen.admm`, ρ ladder and lazy dual residual included) with
+    dense matrices, from (x, y, level) or cold.  Returns (x, iterations, converged, y, level);
+    ``stats["dual_evaluations"]`` (if given) counts the dual residuals formed."""
     prob = qp.prob
     n = prob.n
     C, P = qp.C, qp.P
     Kinvs = ladder_inverses(qp, settings) if Kinvs is None else Kinvs
-    factors = rho_ladder(settings)
+    rhos = [row_rho(prob, settings, f) for f in rho_ladder(settings)]      # once per call, not per iteration
+    rho_invs = [1.0 / r for r in rhos]
     level = settings.rho_levels // 2 if level is None else level
     a, w = settings.alpha, settings.soft_weight
     x = np.zeros(n) if x is None else x
     z = np.clip(C @ x, l, u)
     y = np.zeros(C.shape[0]) if y is None else y
     soft = np.arange(z.size) >= n
+    q_norm = np.abs(q).max()
     for it in range(1, settings.max_iter + 1):
-        rho = row_rho(prob, settings, factors[level])
+        rho, rho_inv = rhos[level], rho_invs[level]
         xt = Kinvs[level] @ (settings.sigma * x - q + C.T @ (rho * z - y))
         Cxt = C @ xt
         x = a * xt + (1 - a) * x
         v = a * Cxt + (1 - a) * z
-        t = v + y / rho
-        step = w / rho
+        t = v + y * rho_inv
+        step = w * rho_inv
         zs = np.where(t > u, np.maximum(u, t - step), np.where(t < l, np.minimum(l, t + step), t))
         zn = np.where(soft, zs, np.clip(t, l, u))
         y = y + rho * (v - zn)
         z = zn
         if it % settings.check_interval == 0 or it == settings.max_iter:
-            Cx, Px, Cty = C @ x, P @ x, C.T @ y
+            Cx = C @ x
             prim = np.abs(Cx - z).max()
-            dual = np.abs(Px + q + Cty).max()
             pscale = max(np.abs(Cx).max(), np.abs(z).max())
-            dscale = max(np.abs(Px).max(), np.abs(Cty).max(), np.abs(q).max())
-            if prim <= settings.eps_abs + settings.eps_rel * pscale and dual <= settings.eps_abs + settings.eps_rel * dscale:
-                return x, it, True, y, level
-            if it % settings.adapt_interval == 0:
-                level = adapt_level(level, settings.rho_levels, prim, pscale, dual, dscale)
+            prim_ok = prim <= settings.eps_abs + settings.eps_rel * pscale
+            adapt = it % settings.adapt_interval == 0
+            if prim_ok or adapt or it == settings.max_iter:
+                Px, Cty = P @ x, C.T @ y
+                dual = np.abs(Px + q + Cty).max()
+                dscale = max(np.abs(Px).max(), np.abs(Cty).max(), q_norm)
+                if stats is not None:
+                    stats["dual_evaluations"] = stats.get("dual_evaluations", 0) + 1
+                if prim_ok and dual <= settings.eps_abs + settings.eps_rel * dscale:
+                    return x, it, True, y, level
+                if adapt:
+                    level = adapt_level(level, settings.rho_levels, prim, pscale, dual, dscale)
     return x, settings.max_iter, False, y, level
 
 
 RHO_INPUT_GRID = (3e-2, 1e-1, 3e-1)
-RHO_STATE_GRID = (30.0, 100.0, 300.0, 1000.0)
+RHO_STATE_GRID = (10.0, 30.0, 100.0, 300.0)
 ACCURACY_TARGET = 5e-3   # N: worst ‖U − U*‖∞ a ρ choice may give on the tuning QPs (half the 1e-2 N goal)
+FLIGHT_STEPS = 5         # steps of each flight from hover in the tuning set
 
 
 @dataclass(frozen=True)
@@ -116,12 +131,14 @@ class _ExactQp:
         import scipy.sparse as sps  # noqa: PLC0415
         q, l, u = qp.vectors(np.zeros(qp.prob.nx), np.zeros((qp.prob.horizon, qp.prob.nx)))
         self.solver = osqp.OSQP()
-        self.solver.setup(sps.csc_matrix(np.triu(qp.P)), q, sps.csc_matrix(qp.C), l, u, eps_abs=1e-10,
-                          eps_rel=1e-10, max_iter=200000, polishing=True, verbose=False)
+        with quiet_stdout():
+            self.solver.setup(sps.csc_matrix(np.triu(qp.P)), q, sps.csc_matrix(qp.C), l, u, eps_abs=1e-10,
+                              eps_rel=1e-10, max_iter=200000, polishing=True, verbose=False)
 
     def __call__(self, q, l, u):
         self.solver.update(q=q, l=l, u=u)
-        res = self.solver.solve()
+        with quiet_stdout():
+            res = self.solver.solve(raise_error=False)
         return res.x if res.info.status == "solved" else None
 
 
@@ -141,10 +158,16 @@ def shift(prob: MpcProblem, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, n
 
 def tuning_set(qp: CondensedQP, samples: int, seed: int):
     """The QPs ρ is chosen on, as sequences [(q, l, u, U*, active)] solved warm in order (a
-    sequence of one is a cold solve): ``samples`` QPs with an active bound from
-    :func:`sample_instances` (the `mpcgen check` distribution).  Flight-like set-point steps
-    were tried as well and rejected: a large yaw step dominated the choice and made the paper's
-    closed loop slower (README, "How rho is chosen")."""
+    sequence of one is a cold solve):
+
+    - ``samples`` QPs with an active bound from :func:`sample_instances` (the `mpcgen check`
+      distribution: states within 50 % of their bounds), each solved cold;
+    - flights: the first ``samples // 2`` references of that distribution flown from hover, five
+      steps of the linear model driven by the exact optimum's first input, solved warm in order
+      (as the flight computer does; steps whose unconstrained optimum is feasible take the exact
+      shortcut).  These are the constrained steps a set-point change or take-off gives; without
+      them the choice may fit only the random states and take several times longer on them
+      (measured on the paper's closed loop, README "How rho is chosen")."""
     prob = qp.prob
     Pinv = np.linalg.inv(qp.P)
     exact = _ExactQp(qp)
@@ -157,48 +180,81 @@ def tuning_set(qp: CondensedQP, samples: int, seed: int):
                 seqs.append([(q, l, u, U, True)])
         if len(seqs) == samples:
             break
+    for inst in sample_instances(prob, samples // 2, seed + 1):
+        x, seq = np.zeros(prob.nx), []
+        for _ in range(FLIGHT_STEPS):
+            q, l, u = qp.vectors(x, inst.ref)
+            active = _is_active(qp, Pinv, q, l, u)
+            U = exact(q, l, u) if active else -Pinv @ q     # inactive: the unconstrained optimum is exact
+            if U is None:
+                break
+            seq.append((q, l, u, U, active))
+            x = prob.A @ x + prob.B @ U[:prob.nu]
+        if any(active for *_, active in seq):
+            seqs.append(seq)
     return seqs
+
+
+def _evaluate(qp: CondensedQP, settings: AdmmSettings, seqs, budget: int):
+    """Iterations of every active QP of ``seqs`` (warm along each sequence) and the worst error;
+    None as soon as one QP needs more than ``budget`` iterations (it cannot win)."""
+    prob = qp.prob
+    s = replace(settings, max_iter=min(settings.max_iter, budget))
+    Kinvs = ladder_inverses(qp, s)
+    its, err = [], 0.0
+    for seq in seqs:
+        x, y, level = np.zeros(prob.n), np.zeros(prob.m), None
+        for k, (q, l, u, U_star, active) in enumerate(seq):
+            if k:
+                x, y = shift(prob, x, y)
+            if not active:
+                x, y = U_star, np.zeros(prob.m)
+                continue
+            x, it, ok, y, level = admm_dense(qp, s, q, l, u, Kinvs, x, y, level)
+            if not ok:
+                return None
+            its.append(it)
+            err = max(err, float(np.abs(x - U_star).max()))
+    return its, err
 
 
 def choose_rho(qp: CondensedQP, base: AdmmSettings, samples: int = 12, seed: int = 2,
                accuracy: float = ACCURACY_TARGET) -> RhoChoice:
     """Grid search over the base (ρ_input, ρ_state) of the ladder: among the candidates whose
     answers stay within ``accuracy`` of the exact optimum on every QP of :func:`tuning_set`,
-    the one with the fewest iterations on average over the QPs with an active bound, then the
-    fewest in the worst case.  (Steps whose unconstrained optimum is feasible take the exact
-    shortcut and do not count.)"""
-    prob = qp.prob
+    the one with the fewest iterations in the worst case (the number the flight computer's
+    period has to hold), then the fewest on average.  (Steps whose unconstrained optimum is
+    feasible take the exact shortcut and do not count.)  A candidate is dropped as soon as one
+    QP needs more iterations than the best worst case so far."""
     seqs = tuning_set(qp, samples, seed)
     active_count = sum(a for seq in seqs for *_, a in seq)
     if not active_count:
         return RhoChoice(base.rho_input, base.rho_state, 0, 0.0, 0,
                          ("no sampled QP had an active bound: rho left at its default",))
-    results = []
+    best = None        # (inaccurate, worst, mean, err, ru, rx)
     for ru in RHO_INPUT_GRID:
         for rx in RHO_STATE_GRID:
-            s = replace(base, rho_input=ru, rho_state=rx)
-            Kinvs = ladder_inverses(qp, s)
-            its, err = [], 0.0
-            for seq in seqs:
-                x, y, level = np.zeros(prob.n), np.zeros(prob.m), None
-                for k, (q, l, u, U_star, active) in enumerate(seq):
-                    if k:
-                        x, y = shift(prob, x, y)
-                    if not active:
-                        x, y = U_star, np.zeros(prob.m)
-                        continue
-                    x, it, ok, y, level = admm_dense(qp, s, q, l, u, Kinvs, x, y, level)
-                    its.append(it if ok else 10 * s.max_iter)
-                    err = max(err, float(np.abs(x - U_star).max()))
-            results.append((err > accuracy, float(np.mean(its)), max(its), err, ru, rx))
-    results.sort()
-    inaccurate, mean, worst, err, ru, rx = results[0]
+            budget = base.max_iter if best is None or best[0] else best[1]
+            out = _evaluate(qp, replace(base, rho_input=ru, rho_state=rx), seqs, budget)
+            if out is None:
+                continue
+            its, err = out
+            cand = (err > accuracy, max(its), float(np.mean(its)), err, ru, rx)
+            if best is None or cand[:3] < best[:3]:
+                best = cand
+    if best is None:          # nothing converged within the cap
+        return RhoChoice(base.rho_input, base.rho_state, base.max_iter, float(base.max_iter), active_count,
+                         ("no candidate converged on every tuning QP within the cap: rho left at its default",))
+    inaccurate, worst, mean, err, ru, rx = best
+    cold = sum(len(seq) == 1 for seq in seqs)
     note = (f"chosen at generation by a grid search ({len(RHO_INPUT_GRID)}x{len(RHO_STATE_GRID)} base values,",
             f"ladder x10^(-{base.rho_levels // 2}..{base.rho_levels // 2}), adapted every {base.adapt_interval} iterations)",
-            f"over {active_count} cold QPs with an active bound from the check distribution",
-            f"(seed {seed}, eps_abs {base.eps_abs:g}, eps_rel {base.eps_rel:g}):",
-            f"mean {mean:.1f} iterations, worst {worst}, worst error {err:.1e} N against the exact optimum",
-            ("(no candidate met the target " if inaccurate else "(target ") + f"{accuracy:g} N).")
+            f"for the fewest iterations in the worst case, then on average, over {active_count} QPs with an",
+            f"active bound: {cold} cold from the check distribution and {active_count - cold} warm steps of",
+            f"{len(seqs) - cold} flights from hover to its references (seed {seed}, eps_abs {base.eps_abs:g},",
+            f"eps_rel {base.eps_rel:g}): worst {worst} iterations, mean {mean:.1f}, worst error {err:.1e} N",
+            ("against the exact optimum (no candidate met the target " if inaccurate
+             else "against the exact optimum (target ") + f"{accuracy:g} N).")
     return RhoChoice(ru, rx, int(worst), mean, active_count, note)
 
 

@@ -110,7 +110,7 @@ def run_check(args: argparse.Namespace) -> int:
     if args.eps is not None:
         if not args.eps > 0:
             raise ConfigError(f"--eps {args.eps}: must be positive")
-        changes.update(eps_abs=args.eps, eps_rel=args.eps)
+        changes.update(eps_abs=args.eps, eps_rel=args.eps, eps_abs_float32=args.eps, eps_rel_float32=args.eps)
     if args.max_iter is not None:
         changes["max_iter"] = args.max_iter
     if changes:
@@ -132,7 +132,8 @@ def run_check(args: argparse.Namespace) -> int:
             worst = max(worst, float(np.abs(solver.input_sequence() - prob.u_trim - U_ref).max()))
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
-    report = {"samples": args.samples, "eps_abs": config.solver.eps_abs, "eps_rel": config.solver.eps_rel,
+    settings = solver.context["settings"]
+    report = {"samples": args.samples, "eps_abs": settings["eps_abs"], "eps_rel": settings["eps_rel"],
               "float": args.float_type, "max_abs_diff": worst, "max_iterations": int(max(its)),
               "median_iterations": float(np.median(its)), "active_fraction": active / args.samples,
               "status_counts": statuses}

@@ -2,9 +2,6 @@
 also solved by OSQP (eps 1e-9, polished) and the two input sequences are compared."""
 from __future__ import annotations
 
-import contextlib
-import os
-import sys
 import time
 from dataclasses import dataclass, field
 
@@ -12,6 +9,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from codegen.osqp_quiet import quiet_stdout
 from codegen.condense import CondensedQP, MpcProblem, condense
 from codegen.model import euler_rate_matrix
 from codegen.robot import RobotParams
@@ -24,19 +22,7 @@ DIVERGED_TILT_DEG = 80.0
 DIVERGED_YAW_ERROR_DEG = 90.0
 
 
-@contextlib.contextmanager
-def _quiet_stdout():
-    """OSQP's C core prints polishing notes on fd 1 even with verbose off; keep them out."""
-    sys.stdout.flush()
-    saved = os.dup(1)
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    os.dup2(devnull, 1)
-    try:
-        yield
-    finally:
-        os.dup2(saved, 1)
-        os.close(saved)
-        os.close(devnull)
+_quiet_stdout = quiet_stdout  # used by tests
 
 
 class OsqpOracle:
@@ -46,7 +32,7 @@ class OsqpOracle:
         self.qp = qp
         q, l, u = qp.vectors(np.zeros(qp.prob.nx), np.zeros((qp.prob.horizon, qp.prob.nx)))
         self.solver = osqp.OSQP()
-        with _quiet_stdout():
+        with quiet_stdout():
             self.solver.setup(sp.csc_matrix(np.triu(qp.P)), q, sp.csc_matrix(qp.C), l, u, eps_abs=eps, eps_rel=eps,
                               polishing=polish, max_iter=200000, verbose=False, polish_refine_iter=10)
 
@@ -54,8 +40,8 @@ class OsqpOracle:
         """(U deviation H×nu or None, status, y) for the deviation state and reference."""
         q, l, u = self.qp.vectors(x0_dev, ref_dev)
         self.solver.update(q=q, l=l, u=u)
-        with _quiet_stdout():
-            res = self.solver.solve()
+        with quiet_stdout():
+            res = self.solver.solve(raise_error=False)
         status = res.info.status
         if status not in ("solved", "solved inaccurate") or res.x is None or not np.all(np.isfinite(res.x)):
             return None, status, None
@@ -215,3 +201,27 @@ def metrics(traj: Trajectory, prob: MpcProblem) -> dict:
         "input_bound_violation": violation,
         "status_counts": dict(sorted(counts.items())),
     }
+
+
+def recovered_at(traj: Trajectory, undisturbed: Trajectory, after_s: float,
+                 tolerance_deg: float = 0.5) -> float | None:
+    """The first time t ≥ ``after_s`` from which the attitude (roll, pitch, yaw) of ``traj``
+    stays within ``tolerance_deg`` of the ``undisturbed`` run on every axis until the end of
+    ``traj``; None if it never does (or the run diverged or ended before ``after_s``).
+
+    Both runs must share the time grid (same ts, from t = 0)."""
+    if traj.diverged or traj.ts != undisturbed.ts:
+        return None
+    n = len(traj.t)
+    if n == 0 or len(undisturbed.t) < n:
+        return None
+    t = np.asarray(traj.t)
+    dev = np.rad2deg(np.abs(np.asarray(traj.x)[:, :3] - np.asarray(undisturbed.x)[:n, :3])).max(axis=1)
+    window = np.nonzero(t >= after_s - 1e-9)[0]
+    if window.size == 0:
+        return None
+    outside = window[dev[window] > tolerance_deg]
+    if outside.size == 0:
+        return float(t[window[0]])
+    last = int(outside[-1])
+    return float(t[last + 1]) if last + 1 < n else None

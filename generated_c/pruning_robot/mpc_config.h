@@ -20,12 +20,12 @@ typedef double mpc_float;
 #define MPC_TS 0.01          /* sample time, s */
 
 /* ADMM settings (eqs 11-14, 33) */
-#define MPC_MAX_ITER 1000        /* iteration cap: bounds the worst-case run time */
+#define MPC_MAX_ITER 2000        /* iteration cap: bounds the worst-case run time */
 #define MPC_CHECK_INTERVAL 1     /* stopping test every this many iterations */
 #define MPC_SIGMA 1e-06
 #define MPC_ALPHA 1.6
-#define MPC_EPS_ABS 1e-05
-#define MPC_EPS_REL 1e-06
+#define MPC_EPS_ABS 1e-07
+#define MPC_EPS_REL 1e-08
 #define MPC_SOFT_WEIGHT 1000.0  /* l1 penalty on state-bound violation */
 #define MPC_INPUT_LIMIT 1000000000.0  /* larger |x0|, |ref| (and NaN, Inf) are invalid */
 #define MPC_UNCONSTRAINED_SHORTCUT 1
@@ -34,11 +34,17 @@ typedef double mpc_float;
 /* rho: input rows 0.1, state rows 30.
  * chosen at generation by a grid search (3x4 base values,
  * ladder x10^(-2..2), adapted every 25 iterations)
- * over 12 cold QPs with an active bound from the check distribution
- * (seed 2, eps_abs 1e-05, eps_rel 1e-06):
- * mean 66.1 iterations, worst 151, worst error 2.1e-03 N against the exact optimum
- * (target 0.005 N).
+ * for the fewest iterations in the worst case, then on average, over 32 QPs with an
+ * active bound: 12 cold from the check distribution and 20 warm steps of
+ * 4 flights from hover to its references (seed 2, eps_abs 1e-07,
+ * eps_rel 1e-08): worst 105 iterations, mean 48.9, worst error 1.7e-05 N
+ * against the exact optimum (target 0.005 N).
  * soft state-bound weight 1000: 10x the largest state multiplier on sampled QPs (exact penalty).
+ * stopping test every 1 iteration(s) (solver.check_interval): its primal
+ * part comes with the iteration's forward pass, its dual part (two adjoint passes) is formed
+ * only when the primal part passes, at a rho step and at the cap. Spacing the dual part
+ * further was measured with the numpy twin (README, Performance): at most 3 % fewer
+ * operations on average and none on the worst step, so every iteration is tested.
  */
 
 #endif /* MPC_CONFIG_H */

@@ -7,15 +7,18 @@
 
 #include "mpc_config.h"
 
-extern const mpc_float mpc_A[MPC_NX * MPC_NX];  /* discrete dynamics A (ZOH), row-major */
-extern const mpc_float mpc_B[MPC_NX * MPC_NU];  /* discrete input matrix B (ZOH), row-major */
-extern const mpc_float mpc_stage2[MPC_NX_PACKED];  /* 2M, stage weight (packed) */
-extern const mpc_float mpc_terminal2[MPC_NX_PACKED];  /* 2L, terminal weight (packed) */
-extern const mpc_float mpc_input2[MPC_NU_PACKED];  /* 2N, input weight (packed) */
+extern const mpc_float mpc_A[MPC_NX * MPC_NX];  /* discrete dynamics A (ZOH), row-major (for A'x) */
+extern const mpc_float mpc_A_T[MPC_NX * MPC_NX];  /* A' row-major, i.e. A by columns (for Ax) */
+extern const mpc_float mpc_B[MPC_NX * MPC_NU];  /* discrete input matrix B (ZOH), row-major (for B'x) */
+extern const mpc_float mpc_B_T[MPC_NU * MPC_NX];  /* B' row-major, i.e. B by columns (for Bu) */
+extern const mpc_float mpc_stage2[MPC_NX * MPC_NX];  /* 2M, stage weight (symmetric, full) */
+extern const mpc_float mpc_terminal2[MPC_NX * MPC_NX];  /* 2L, terminal weight (symmetric, full) */
+extern const mpc_float mpc_input2[MPC_NU * MPC_NU];  /* 2N, input weight (symmetric, full) */
 extern const mpc_float mpc_K_admm[MPC_RHO_LEVELS * MPC_H * MPC_NU * MPC_NX];  /* per rho level: Riccati gains K_k of K = P + sigma I + C' diag(rho) C, k = 0..H-1 */
-extern const mpc_float mpc_Ginv_admm[MPC_RHO_LEVELS * MPC_H * MPC_NU_PACKED];  /* per rho level: (R' + B'S_{k+1}B)^-1 of the ADMM factor (packed), k = 0..H-1 */
+extern const mpc_float mpc_Ginv_admm[MPC_RHO_LEVELS * MPC_H * MPC_NU * MPC_NU];  /* per rho level: (R' + B'S_{k+1}B)^-1 of the ADMM factor (symmetric, full), k = 0..H-1 */
 extern const mpc_float mpc_K_exact[MPC_H * MPC_NU * MPC_NX];  /* Riccati gains of P alone (the exact unconstrained optimum) */
-extern const mpc_float mpc_Ginv_exact[MPC_H * MPC_NU_PACKED];  /* (2N + B'S_{k+1}B)^-1 of the exact factor (packed) */
+extern const mpc_float mpc_Acl_exact[MPC_H * MPC_NX * MPC_NX];  /* closed loop A - B K_k of the exact factor, row-major (backward pass: Acl's) */
+extern const mpc_float mpc_LbT_exact[MPC_H * MPC_NX * MPC_NU];  /* B G_k^-1 of the exact factor, row-major (backward pass: d_k = (B G_k^-1)'s) */
 extern const mpc_float mpc_x_min[MPC_NX];  /* state lower bounds (deviation) */
 extern const mpc_float mpc_x_max[MPC_NX];  /* state upper bounds (deviation) */
 extern const mpc_float mpc_u_min[MPC_NU];  /* input lower bounds (deviation from trim) */
@@ -26,6 +29,9 @@ extern const mpc_float mpc_u_trim[MPC_NU];  /* trim input (hover), absolute */
 extern const mpc_float mpc_x_trim[MPC_NX];  /* trim state */
 extern const mpc_float mpc_rho_u[MPC_RHO_LEVELS * MPC_NU];  /* ADMM rho of the input rows, per level */
 extern const mpc_float mpc_rho_x[MPC_RHO_LEVELS * MPC_NX];  /* ADMM rho of the state rows, per level */
+extern const mpc_float mpc_rho_u_inv[MPC_RHO_LEVELS * MPC_NU];  /* 1/rho of the input rows, per level */
+extern const mpc_float mpc_rho_x_inv[MPC_RHO_LEVELS * MPC_NX];  /* 1/rho of the state rows, per level */
+extern const mpc_float mpc_soft_step[MPC_RHO_LEVELS * MPC_NX];  /* prox step SOFT_WEIGHT/rho of the soft state rows, per level */
 extern const mpc_float mpc_safe_u[MPC_NU];  /* command returned on invalid input (absolute) */
 
 #endif /* MPC_DATA_H */

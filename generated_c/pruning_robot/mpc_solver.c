@@ -7,7 +7,17 @@
  * recursion with gains factorised offline (mpc_K_admm, mpc_Ginv_admm); its forward pass
  * also gives Gamma x~.  Input rows are hard, state rows soft (exact l1 penalty, prox step).
  * Static memory, bounded loops, no libc calls.
+ *
+ * Performance (measured by `mpcgen bench`, BENCHMARKS.md): every step first tries the exact
+ * unconstrained optimum, a Riccati solve specialised to a zero input term (closed-loop matrices
+ * precomputed: mpc_Acl_exact, mpc_LbT_exact); one ADMM iteration is one Riccati solve
+ * whose forward pass also updates x, z, y and the primal residual stage by stage; the dual
+ * residual (two adjoint recursions, fused) is formed only when the primal test passes, at a rho
+ * adaptation and at the cap.  Small matrix-vector kernels run over contiguous rows (y += M'x
+ * form, no reductions) so that the compiler can vectorise them without reassociating sums.
  */
+#include <float.h>            /* FLT_MAX, DBL_MAX (freestanding: no libc) */
+
 #include "mpc_solver.h"
 #include "mpc_data.h"
 
@@ -19,27 +29,34 @@
 
 typedef mpc_float real;
 
+/* Unroll the short inner loops (length NX or NU) completely: at these sizes the loop control
+ * costs as much as the arithmetic.  A hint only; other compilers ignore it. */
+#if defined(__GNUC__)
+#define UNROLL_SHORT _Pragma("GCC unroll 16")
+#else
+#define UNROLL_SHORT
+#endif
+
 /* Workspace: everything that changes from solve to solve (.bss on an MCU). */
 static struct {
     real x[N];          /* primal iterate (input deviations) */
     real gx[NXH];       /* Gamma x: predicted state deviations from the free response */
-    real xt[N];         /* x~ of the current iteration */
-    real gxt[NXH];      /* Gamma x~ */
     real z_u[N];        /* z, input rows */
     real z_x[NXH];      /* z, state rows */
     real y_u[N];        /* dual, input rows */
     real y_x[NXH];      /* dual, state rows */
-    real g[N];          /* right-hand side, input part */
-    real h[NXH];        /* right-hand side, state part */
     real c[NXH];        /* 2 Qbar (Phi x0 - R), per stage */
-    real q[N];          /* q = Gamma' c */
-    real lo_x[NXH];     /* state-row bounds shifted by the free response */
-    real hi_x[NXH];
-    real work_n[N];     /* scratch (N) */
-    real work_x[NXH];   /* scratch (NXH) */
+    real q[N];          /* q = Gamma' c (formed only when ADMM runs) */
+    real free[NXH];     /* free response Phi x0 (deviation) */
+    real lo_x[NXH];     /* state-row lower bounds, shifted by the free response */
+    real hi_x[NXH];     /* state-row upper bounds, shifted by the free response */
+    real d[N];          /* Riccati feed-forward terms d_k of the current solve */
+    real xt[N];         /* unconstrained optimum; later the clamped command sequence */
+    real gxt[NXH];      /* Gamma of xt (predicted state deviations) */
     real x0[NX];        /* measured state, deviation */
     real ref[NXH];      /* reference, deviation */
     real u_out[N];      /* returned sequence, absolute */
+    real q_norm;        /* ||q||_inf, part of the dual residual's scale */
     int warm;           /* 1 when x, y hold the previous solution */
     int level;          /* current rho level, 0 .. RHO_LEVELS-1 (kept across warm solves) */
 } ws;
@@ -51,100 +68,132 @@ static real clampr(real v, real lo, real hi)
     return v < lo ? lo : (v > hi ? hi : v);
 }
 
+/* |v|: one instruction (andpd, vabs) where the compiler has the builtin; NaN stays NaN. */
 static real absr(real v)
 {
+#if defined(__GNUC__)
+    return __builtin_fabs(v);
+#else
     return v < (real)0 ? -v : v;
+#endif
 }
 
-static real norm_inf(const real *v, int n)
+static real maxr(real a, real b)
 {
-    real m = (real)0;
-    int i;
-    for (i = 0; i < n; ++i) {
-        real a = absr(v[i]);
-        m = a > m ? a : m;
+    return a > b ? a : b;
+}
+
+
+/* 1 for a finite v, 0 for NaN and +-Inf (IEEE comparisons: never build with -ffast-math). */
+static int is_finite(real v)
+{
+    return v >= -DBL_MAX && v <= DBL_MAX;
+}
+
+/* y[0..cols) += M' x for a row-major rows x cols matrix M: one contiguous row of M per entry of
+ * x, accumulated in row order (no reduction, so the inner loop vectorises as it stands).  With
+ * M = A' stored row-major this is y += A x; with M = A it is y += A' x. */
+static void acc_mt_x(real *restrict y, const real *restrict M, const real *restrict x, int rows, int cols)
+{
+    int r, j;
+    for (r = 0; r < rows; ++r) {
+        const real xr = x[r];
+        const real *restrict row = M + r * cols;
+        UNROLL_SHORT
+        for (j = 0; j < cols; ++j) {
+            y[j] += row[j] * xr;
+        }
     }
-    return m;
 }
 
-static real norm_inf_diff(const real *a, const real *b, int n)
+/* y[0..cols) -= M' x (as acc_mt_x). */
+static void sub_mt_x(real *restrict y, const real *restrict M, const real *restrict x, int rows, int cols)
 {
-    real m = (real)0;
-    int i;
-    for (i = 0; i < n; ++i) {
-        real d = absr(a[i] - b[i]);
-        m = d > m ? d : m;
+    int r, j;
+    for (r = 0; r < rows; ++r) {
+        const real xr = x[r];
+        const real *restrict row = M + r * cols;
+        UNROLL_SHORT
+        for (j = 0; j < cols; ++j) {
+            y[j] -= row[j] * xr;
+        }
     }
-    return m;
 }
 
-/* y = M x for a row-major rows x cols matrix (y must not alias x). */
-static void matvec(const real *restrict M, const real *restrict x, real *restrict y, int rows, int cols)
+/* y[0..rows) = b - M x for a row-major rows x cols matrix M (dot products over contiguous rows). */
+static void b_minus_m_x(real *restrict y, const real *restrict b, const real *restrict M,
+                        const real *restrict x, int rows, int cols)
 {
-    int i, j;
-    for (i = 0; i < rows; ++i) {
+    int r, j;
+    for (r = 0; r < rows; ++r) {
+        const real *restrict row = M + r * cols;
         real acc = (real)0;
-        const real *row = M + i * cols;
+        UNROLL_SHORT
         for (j = 0; j < cols; ++j) {
             acc += row[j] * x[j];
         }
-        y[i] = acc;
+        y[r] = b[r] - acc;
     }
 }
 
-/* y += sign * M' x for a row-major rows x cols matrix (x has rows entries, y cols). */
-static void matvec_t_acc(const real *restrict M, const real *restrict x, real *restrict y,
-                         int rows, int cols, real sign)
+static void zero(real *restrict v, int n)
 {
-    int i, j;
-    for (i = 0; i < rows; ++i) {
-        const real xi = sign * x[i];
-        const real *row = M + i * cols;
-        for (j = 0; j < cols; ++j) {
-            y[j] += row[j] * xi;
-        }
+    int i;
+    UNROLL_SHORT
+    for (i = 0; i < n; ++i) {
+        v[i] = (real)0;
     }
 }
 
-/* y = S x for a symmetric n x n matrix stored packed (lower triangle by rows). */
-static void sym_packed_matvec(const real *restrict S, const real *restrict x, real *restrict y, int n)
+/* 1/2 v'(W v) for a symmetric n x n matrix W stored full (row-major). */
+static real half_quadratic(const real *restrict W, const real *restrict v, int n)
 {
-    int i, j;
+    real wv[NX > NU ? NX : NU];
+    real acc = (real)0;
+    int i;
+    zero(wv, n);
+    acc_mt_x(wv, W, v, n, n);
     for (i = 0; i < n; ++i) {
-        y[i] = (real)0;
+        acc += v[i] * wv[i];
     }
-    for (i = 0; i < n; ++i) {
-        const real *row = S + (i * (i + 1)) / 2;
-        real acc = (real)0;
-        for (j = 0; j < i; ++j) {
-            acc += row[j] * x[j];
-            y[j] += row[j] * x[i];
-        }
-        y[i] += acc + row[i] * x[i];
-    }
+    return (real)0.5 * acc;
 }
 
 /* ------------------------------------------------------------ structure of the MPC */
+
+static const real *stage_weight(int k)
+{
+    return k < H - 1 ? mpc_stage2 : mpc_terminal2;
+}
+
+/* One step of the model without offset: xn = A xk + B uk. */
+static void model_step(real *restrict xn, const real *restrict xk, const real *restrict uk)
+{
+    zero(xn, NX);
+    acc_mt_x(xn, mpc_A_T, xk, NX, NX);
+    acc_mt_x(xn, mpc_B_T, uk, NU, NX);
+}
 
 /* Free response x_k = A^k x0 (Phi x0), the state-row bounds shifted by it, and
  * c_k = W_k (x_k - r_k) with W_k = 2M (k < H), 2L (k = H). */
 static void free_response(void)
 {
-    real xf[NX], e[NX];
+    real e[NX];
+    const real *xf = ws.x0;
     int k, i;
-    for (i = 0; i < NX; ++i) {
-        xf[i] = ws.x0[i];
-    }
     for (k = 0; k < H; ++k) {
-        real *fk = ws.work_x + k * NX;
-        matvec(mpc_A, xf, fk, NX, NX);
+        real *restrict fk = ws.free + k * NX;
+        real *restrict ck = ws.c + k * NX;
+        zero(fk, NX);
+        acc_mt_x(fk, mpc_A_T, xf, NX, NX);
         for (i = 0; i < NX; ++i) {
-            xf[i] = fk[i];
             e[i] = fk[i] - ws.ref[k * NX + i];
             ws.lo_x[k * NX + i] = mpc_x_min[i] - fk[i];
             ws.hi_x[k * NX + i] = mpc_x_max[i] - fk[i];
         }
-        sym_packed_matvec(k < H - 1 ? mpc_stage2 : mpc_terminal2, e, ws.c + k * NX, NX);
+        zero(ck, NX);
+        acc_mt_x(ck, stage_weight(k), e, NX, NX);
+        xf = fk;
     }
 }
 
@@ -157,16 +206,14 @@ static void gamma_transpose(const real *restrict v, real *restrict out)
         lam[i] = v[(H - 1) * NX + i];
     }
     for (k = H - 1; k >= 0; --k) {
-        real *ok = out + k * NU;
-        for (i = 0; i < NU; ++i) {
-            ok[i] = (real)0;
-        }
-        matvec_t_acc(mpc_B, lam, ok, NX, NU, (real)1);
+        real *restrict ok = out + k * NU;
+        zero(ok, NU);
+        acc_mt_x(ok, mpc_B, lam, NX, NU);
         if (k > 0) {
             for (i = 0; i < NX; ++i) {
                 nxt[i] = v[(k - 1) * NX + i];
             }
-            matvec_t_acc(mpc_A, lam, nxt, NX, NX, (real)1);
+            acc_mt_x(nxt, mpc_A, lam, NX, NX);
             for (i = 0; i < NX; ++i) {
                 lam[i] = nxt[i];
             }
@@ -177,150 +224,121 @@ static void gamma_transpose(const real *restrict v, real *restrict out)
 /* X = Gamma U (x_0 = 0): x_{k+1} = A x_k + B u_k. */
 static void gamma_times(const real *restrict U, real *restrict X)
 {
-    real xk[NX], bu[NX];
-    int k, i;
-    for (i = 0; i < NX; ++i) {
-        xk[i] = (real)0;
-    }
+    real zero_state[NX];
+    const real *xk = zero_state;
+    int k;
+    zero(zero_state, NX);
     for (k = 0; k < H; ++k) {
-        real *xn = X + k * NX;
-        matvec(mpc_A, xk, xn, NX, NX);
-        matvec(mpc_B, U + k * NU, bu, NX, NU);
-        for (i = 0; i < NX; ++i) {
-            xn[i] += bu[i];
-            xk[i] = xn[i];
-        }
+        model_step(X + k * NX, xk, U + k * NU);
+        xk = X + k * NX;
     }
 }
 
-/* Solve K U = g + Gamma' h with the Riccati factor (Kg, Gi): backward pass for the affine
- * terms, forward pass for U and X = Gamma U.  This is eq (12)'s linear solve. */
-static void riccati_solve(const real *restrict Kg, const real *restrict Gi,
-                          const real *restrict g, const real *restrict h,
-                          real *restrict U, real *restrict X)
+/* The exact unconstrained optimum U = -P^-1 q: the Riccati solve of P with a zero input term,
+ * h = -c.  Backward: d_k = (B Ginv_k)' s_{k+1}, s_k = h_{k-1} + Acl_k' s_{k+1} with the
+ * closed-loop Acl_k = A - B K_k (both precomputed); forward: u_k = d_k - K_k x_k. */
+static void exact_solve(real *restrict U, real *restrict X)
 {
-    real s[NX], sn[NX], t[NU], xk[NX], bu[NX];
-    real *d = ws.work_n;
+    real s[NX], sn[NX], zero_state[NX];
+    const real *xk = zero_state;
     int k, i;
     for (i = 0; i < NX; ++i) {
-        s[i] = h[(H - 1) * NX + i];
+        s[i] = -ws.c[(H - 1) * NX + i];
     }
     for (k = H - 1; k >= 0; --k) {
-        const real *Kk = Kg + k * NU * NX;
-        for (i = 0; i < NU; ++i) {
-            t[i] = g[k * NU + i];
-        }
-        matvec_t_acc(mpc_B, s, t, NX, NU, (real)1);                 /* t = g_k + B's */
-        sym_packed_matvec(Gi + k * MPC_NU_PACKED, t, d + k * NU, NU);  /* d_k = G_k^-1 t */
+        real *restrict dk = ws.d + k * NU;
+        zero(dk, NU);
+        acc_mt_x(dk, mpc_LbT_exact + k * NX * NU, s, NX, NU);
         if (k > 0) {
             for (i = 0; i < NX; ++i) {
-                sn[i] = h[(k - 1) * NX + i];
+                sn[i] = -ws.c[(k - 1) * NX + i];
             }
-            matvec_t_acc(mpc_A, s, sn, NX, NX, (real)1);            /* + A's */
-            matvec_t_acc(Kk, t, sn, NU, NX, (real)-1);                /* - K_k't */
+            acc_mt_x(sn, mpc_Acl_exact + k * NX * NX, s, NX, NX);
             for (i = 0; i < NX; ++i) {
                 s[i] = sn[i];
             }
         }
     }
-    for (i = 0; i < NX; ++i) {
-        xk[i] = (real)0;
-    }
+    zero(zero_state, NX);
     for (k = 0; k < H; ++k) {
-        const real *Kk = Kg + k * NU * NX;
-        real *uk = U + k * NU;
-        real *xn = X + k * NX;
-        matvec(Kk, xk, uk, NU, NX);
-        for (i = 0; i < NU; ++i) {
-            uk[i] = d[k * NU + i] - uk[i];                          /* u_k = d_k - K_k x_k */
-        }
-        matvec(mpc_A, xk, xn, NX, NX);
-        matvec(mpc_B, uk, bu, NX, NU);
-        for (i = 0; i < NX; ++i) {
-            xn[i] += bu[i];
-            xk[i] = xn[i];
-        }
+        b_minus_m_x(U + k * NU, ws.d + k * NU, mpc_K_exact + k * NU * NX, xk, NU, NX);
+        model_step(X + k * NX, xk, U + k * NU);
+        xk = X + k * NX;
     }
 }
 
-/* Eq (9) cost of the input deviations U from x0: sum of stage, terminal and input terms. */
-static real objective(const real *restrict U)
+/* Eq (9) cost of the input deviations U whose predicted state deviations (free response
+ * included) are Xabs: sum of 1/2 u'(2N)u and 1/2 e'(W_k)e, e = x_k - r_k. */
+static real objective_of(const real *restrict U, const real *restrict Xabs)
 {
-    real xk[NX], xn[NX], bu[NX], e[NX], we[NX], ru[NU];
+    real e[NX];
     real J = (real)0;
     int k, i;
-    for (i = 0; i < NX; ++i) {
-        xk[i] = ws.x0[i];
-    }
     for (k = 0; k < H; ++k) {
-        const real *uk = U + k * NU;
-        sym_packed_matvec(mpc_input2, uk, ru, NU);
-        for (i = 0; i < NU; ++i) {
-            J += (real)0.5 * uk[i] * ru[i];
-        }
-        matvec(mpc_A, xk, xn, NX, NX);
-        matvec(mpc_B, uk, bu, NX, NU);
+        J += half_quadratic(mpc_input2, U + k * NU, NU);
         for (i = 0; i < NX; ++i) {
-            xk[i] = xn[i] + bu[i];
-            e[i] = xk[i] - ws.ref[k * NX + i];
+            e[i] = Xabs[k * NX + i] - ws.ref[k * NX + i];
         }
-        sym_packed_matvec(k < H - 1 ? mpc_stage2 : mpc_terminal2, e, we, NX);
-        for (i = 0; i < NX; ++i) {
-            J += (real)0.5 * e[i] * we[i];
-        }
+        J += half_quadratic(stage_weight(k), e, NX);
     }
     return J;
 }
 
-/* Eq (33): primal residual ||Cx - z|| and dual residual ||Px + q + C'y|| with their scales.
- * Px = 2N x + Gamma' (W Gamma x), C'y = y_u + Gamma' y_x. */
-static int converged(real *prim, real *dual, real *prim_scale_out, real *dual_scale_out)
+/* Eq (9) cost of U from x0: predicted states simulated into ws.gxt (scratch here). */
+static real objective(const real *restrict U)
 {
-    real *px = ws.work_n;        /* reuses the Riccati scratch: not live here */
-    real cty[N];
-    real wgx[NXH];
-    real prim_scale, dual_scale, a, b;
-    int k, i;
-    *prim = norm_inf_diff(ws.x, ws.z_u, N);
-    a = norm_inf_diff(ws.gx, ws.z_x, NXH);
-    *prim = a > *prim ? a : *prim;
-    prim_scale = norm_inf(ws.x, N);
-    a = norm_inf(ws.gx, NXH);
-    prim_scale = a > prim_scale ? a : prim_scale;
-    a = norm_inf(ws.z_u, N);
-    prim_scale = a > prim_scale ? a : prim_scale;
-    a = norm_inf(ws.z_x, NXH);
-    prim_scale = a > prim_scale ? a : prim_scale;
-
+    const real *xk = ws.x0;
+    int k;
     for (k = 0; k < H; ++k) {
-        sym_packed_matvec(k < H - 1 ? mpc_stage2 : mpc_terminal2, ws.gx + k * NX, wgx + k * NX, NX);
+        model_step(ws.gxt + k * NX, xk, U + k * NU);
+        xk = ws.gxt + k * NX;
     }
-    gamma_transpose(wgx, px);
-    for (k = 0; k < H; ++k) {
-        real r[NU];
-        sym_packed_matvec(mpc_input2, ws.x + k * NU, r, NU);
+    return objective_of(U, ws.gxt);
+}
+
+/* Eq (33), dual part: ||Px + q + C'y||_inf and its scale max(||Px||, ||C'y||, ||q||), with
+ * Px = 2N x + Gamma'(W Gamma x) and C'y = y_u + Gamma' y_x: the two adjoint recursions run in
+ * one backward pass. */
+static void dual_residual(real *dual, real *dual_scale)
+{
+    real lam_p[NX], lam_y[NX], nxt_p[NX], nxt_y[NX], px[NU], cty[NU];
+    real res = (real)0, px_norm = (real)0, cty_norm = (real)0;
+    int k, i;
+    zero(lam_p, NX);
+    acc_mt_x(lam_p, mpc_terminal2, ws.gx + (H - 1) * NX, NX, NX);
+    for (i = 0; i < NX; ++i) {
+        lam_y[i] = ws.y_x[(H - 1) * NX + i];
+    }
+    for (k = H - 1; k >= 0; --k) {
+        const real *restrict xk = ws.x + k * NU;
+        zero(px, NU);
+        acc_mt_x(px, mpc_input2, xk, NU, NU);
+        acc_mt_x(px, mpc_B, lam_p, NX, NU);
         for (i = 0; i < NU; ++i) {
-            px[k * NU + i] += r[i];
+            cty[i] = ws.y_u[k * NU + i];
+        }
+        acc_mt_x(cty, mpc_B, lam_y, NX, NU);
+        for (i = 0; i < NU; ++i) {
+            res = maxr(res, absr(px[i] + ws.q[k * NU + i] + cty[i]));
+            px_norm = maxr(px_norm, absr(px[i]));
+            cty_norm = maxr(cty_norm, absr(cty[i]));
+        }
+        if (k > 0) {
+            zero(nxt_p, NX);
+            acc_mt_x(nxt_p, mpc_stage2, ws.gx + (k - 1) * NX, NX, NX);
+            acc_mt_x(nxt_p, mpc_A, lam_p, NX, NX);
+            for (i = 0; i < NX; ++i) {
+                nxt_y[i] = ws.y_x[(k - 1) * NX + i];
+            }
+            acc_mt_x(nxt_y, mpc_A, lam_y, NX, NX);
+            for (i = 0; i < NX; ++i) {
+                lam_p[i] = nxt_p[i];
+                lam_y[i] = nxt_y[i];
+            }
         }
     }
-    gamma_transpose(ws.y_x, cty);
-    for (i = 0; i < N; ++i) {
-        cty[i] += ws.y_u[i];
-    }
-    *dual = (real)0;
-    for (i = 0; i < N; ++i) {
-        a = absr(px[i] + ws.q[i] + cty[i]);
-        *dual = a > *dual ? a : *dual;
-    }
-    dual_scale = norm_inf(px, N);
-    a = norm_inf(cty, N);
-    dual_scale = a > dual_scale ? a : dual_scale;
-    b = norm_inf(ws.q, N);
-    dual_scale = b > dual_scale ? b : dual_scale;
-    *prim_scale_out = prim_scale;
-    *dual_scale_out = dual_scale;
-    return *prim <= (real)MPC_EPS_ABS + (real)MPC_EPS_REL * prim_scale
-        && *dual <= (real)MPC_EPS_ABS + (real)MPC_EPS_REL * dual_scale;
+    *dual = res;
+    *dual_scale = maxr(maxr(px_norm, cty_norm), ws.q_norm);
 }
 
 /* ------------------------------------------------------------------ ADMM steps */
@@ -349,18 +367,14 @@ static void shift_warm_start(void)
  * then it is the QP's solution with all multipliers zero.  Returns 1 when accepted. */
 static int try_unconstrained(void)
 {
-    int i;
-    for (i = 0; i < N; ++i) {
-        ws.g[i] = (real)0;
-    }
-    for (i = 0; i < NXH; ++i) {
-        ws.h[i] = -ws.c[i];
-    }
-    riccati_solve(mpc_K_exact, mpc_Ginv_exact, ws.g, ws.h, ws.xt, ws.gxt);
-    for (i = 0; i < N; ++i) {
-        const real v = ws.xt[i];
-        if (!(v >= mpc_u_min[i % NU] && v <= mpc_u_max[i % NU])) {
-            return 0;
+    int k, i;
+    exact_solve(ws.xt, ws.gxt);
+    for (k = 0; k < H; ++k) {
+        for (i = 0; i < NU; ++i) {
+            const real v = ws.xt[k * NU + i];
+            if (!(v >= mpc_u_min[i] && v <= mpc_u_max[i])) {
+                return 0;
+            }
         }
     }
     for (i = 0; i < NXH; ++i) {
@@ -383,7 +397,7 @@ static int try_unconstrained(void)
 }
 
 /* z = prox of the soft state penalty W*dist(., [lo, hi]) with parameter rho (the state rows'
- * z-update); a hard bound would be the projection clampr(v, lo, hi). */
+ * z-update), step = W/rho; a hard bound would be the projection clampr(v, lo, hi). */
 static real prox_state(real v, real lo, real hi, real step)
 {
     if (v > hi) {
@@ -417,53 +431,92 @@ static int adapt_level(int level, real prim, real prim_scale, real dual, real du
     return level;
 }
 
-/* One ADMM iteration (Algorithm 1): linear solve (eq 12), relaxed x update, z update as
- * projection / prox (eq 13), dual update (eq 14). */
-static void admm_iteration(void)
+/* One ADMM iteration (Algorithm 1): the linear solve of eq (12) by the Riccati recursion of
+ * the current rho level, with the right-hand side g = sigma x + rho_u z_u - y_u,
+ * h = rho_x z_x - y_x - c formed stage by stage in its backward pass; then, stage by stage in
+ * its forward pass, the relaxed x update, the z update as projection / prox (eq 13), the dual
+ * update (eq 14) and the primal residual ||Cx - z||_inf of eq (33) with its scale. */
+static void admm_iteration(real *prim_out, real *prim_scale_out)
 {
     const real a = (real)MPC_ALPHA;
     const real b = (real)1 - a;
-    const real *rho_u = mpc_rho_u + ws.level * NU;
-    const real *rho_x = mpc_rho_x + ws.level * NX;
-    int i;
-    for (i = 0; i < N; ++i) {
-        ws.g[i] = (real)MPC_SIGMA * ws.x[i] + rho_u[i % NU] * ws.z_u[i] - ws.y_u[i];
+    const real *restrict rho_u = mpc_rho_u + ws.level * NU;
+    const real *restrict rho_x = mpc_rho_x + ws.level * NX;
+    const real *restrict rho_u_inv = mpc_rho_u_inv + ws.level * NU;
+    const real *restrict rho_x_inv = mpc_rho_x_inv + ws.level * NX;
+    const real *restrict step = mpc_soft_step + ws.level * NX;
+    const real *restrict Kg = mpc_K_admm + ws.level * H * NU * NX;
+    const real *restrict Gi = mpc_Ginv_admm + ws.level * H * NU * NU;
+    real s[NX], sn[NX], t[NU], ut[NU], xn[NX], xk[NX];
+    real prim = (real)0, scale = (real)0;
+    int k, i;
+
+    /* Backward pass: t = g_k + B's, d_k = G_k^-1 t, s <- h_{k-1} + A's - K_k't. */
+    for (i = 0; i < NX; ++i) {
+        const int j = (H - 1) * NX + i;
+        s[i] = rho_x[i] * ws.z_x[j] - ws.y_x[j] - ws.c[j];
     }
-    for (i = 0; i < NXH; ++i) {
-        ws.h[i] = rho_x[i % NX] * ws.z_x[i] - ws.y_x[i] - ws.c[i];
+    for (k = H - 1; k >= 0; --k) {
+        for (i = 0; i < NU; ++i) {
+            const int j = k * NU + i;
+            t[i] = (real)MPC_SIGMA * ws.x[j] + rho_u[i] * ws.z_u[j] - ws.y_u[j];
+        }
+        acc_mt_x(t, mpc_B, s, NX, NU);
+        zero(ws.d + k * NU, NU);
+        acc_mt_x(ws.d + k * NU, Gi + k * NU * NU, t, NU, NU);
+        if (k > 0) {
+            for (i = 0; i < NX; ++i) {
+                const int j = (k - 1) * NX + i;
+                sn[i] = rho_x[i] * ws.z_x[j] - ws.y_x[j] - ws.c[j];
+            }
+            acc_mt_x(sn, mpc_A, s, NX, NX);
+            sub_mt_x(sn, Kg + k * NU * NX, t, NU, NX);
+            for (i = 0; i < NX; ++i) {
+                s[i] = sn[i];
+            }
+        }
     }
-    riccati_solve(mpc_K_admm + ws.level * H * NU * NX, mpc_Ginv_admm + ws.level * H * MPC_NU_PACKED,
-                  ws.g, ws.h, ws.xt, ws.gxt);
-    for (i = 0; i < N; ++i) {
-        const real rho = rho_u[i % NU];
-        const real v = a * ws.xt[i] + b * ws.z_u[i];
-        const real z = clampr(v + ws.y_u[i] / rho, mpc_u_min[i % NU], mpc_u_max[i % NU]);
-        ws.x[i] = a * ws.xt[i] + b * ws.x[i];
-        ws.y_u[i] += rho * (v - z);
-        ws.z_u[i] = z;
+
+    /* Forward pass: u~_k = d_k - K_k x_k, x_{k+1} = A x_k + B u~_k, and the updates. */
+    zero(xk, NX);
+    for (k = 0; k < H; ++k) {
+        b_minus_m_x(ut, ws.d + k * NU, Kg + k * NU * NX, xk, NU, NX);
+        model_step(xn, xk, ut);
+        for (i = 0; i < NU; ++i) {
+            const int j = k * NU + i;
+            const real v = a * ut[i] + b * ws.z_u[j];
+            const real z = clampr(v + ws.y_u[j] * rho_u_inv[i], mpc_u_min[i], mpc_u_max[i]);
+            const real x = a * ut[i] + b * ws.x[j];
+            ws.x[j] = x;
+            ws.y_u[j] += rho_u[i] * (v - z);
+            ws.z_u[j] = z;
+            prim = maxr(prim, absr(x - z));
+            scale = maxr(scale, maxr(absr(x), absr(z)));
+        }
+        for (i = 0; i < NX; ++i) {
+            const int j = k * NX + i;
+            const real v = a * xn[i] + b * ws.z_x[j];
+            const real z = prox_state(v + ws.y_x[j] * rho_x_inv[i], ws.lo_x[j], ws.hi_x[j], step[i]);
+            const real gx = a * xn[i] + b * ws.gx[j];
+            ws.gx[j] = gx;
+            ws.y_x[j] += rho_x[i] * (v - z);
+            ws.z_x[j] = z;
+            prim = maxr(prim, absr(gx - z));
+            scale = maxr(scale, maxr(absr(gx), absr(z)));
+            xk[i] = xn[i];
+        }
     }
-    for (i = 0; i < NXH; ++i) {
-        const real rho = rho_x[i % NX];
-        const real v = a * ws.gxt[i] + b * ws.z_x[i];
-        const real z = prox_state(v + ws.y_x[i] / rho, ws.lo_x[i], ws.hi_x[i], (real)MPC_SOFT_WEIGHT / rho);
-        ws.gx[i] = a * ws.gxt[i] + b * ws.gx[i];
-        ws.y_x[i] += rho * (v - z);
-        ws.z_x[i] = z;
-    }
+    *prim_out = prim;
+    *prim_scale_out = scale;
 }
 
 /* ------------------------------------------------------------------ public API */
 
 void mpc_reset(void)
 {
-    int i;
-    for (i = 0; i < N; ++i) {
-        ws.x[i] = (real)0;
-        ws.y_u[i] = (real)0;
-    }
-    for (i = 0; i < NXH; ++i) {
-        ws.y_x[i] = (real)0;
-    }
+    zero(ws.x, N);
+    zero(ws.y_u, N);
+    zero(ws.y_x, NXH);
     ws.warm = 0;
 }
 
@@ -491,9 +544,11 @@ static int finish(int status, int iterations, real prim, real dual, real objecti
 
 static int safe_command(int status, int iterations, mpc_float u[NU], mpc_info *info)
 {
-    int i;
-    for (i = 0; i < N; ++i) {
-        ws.u_out[i] = mpc_safe_u[i % NU];
+    int k, i;
+    for (k = 0; k < H; ++k) {
+        for (i = 0; i < NU; ++i) {
+            ws.u_out[k * NU + i] = mpc_safe_u[i];
+        }
     }
     return finish(status, iterations, (real)0, (real)0, (real)0, u, info);
 }
@@ -502,10 +557,12 @@ int mpc_solve_trace(const mpc_float x0[NX], const mpc_float ref[NXH],
                     mpc_float u[NU], mpc_info *info, mpc_float *cost_trace)
 {
     const real limit = (real)MPC_INPUT_LIMIT;
-    real prim = (real)0, dual = (real)0, pscale = (real)0, dscale = (real)0;
+    const real eps_abs = (real)MPC_EPS_ABS, eps_rel = (real)MPC_EPS_REL;
+    real prim = (real)0, dual = (real)0, pscale = (real)0, dscale = (real)0, cost;
     int status = MPC_MAX_ITER_REACHED;
     int iterations = 0;
-    int i, it;
+    int accepted = 0;
+    int k, i, it;
 
     /* Reject NaN, Inf and huge values before any arithmetic: each test is false for NaN. */
     for (i = 0; i < NX; ++i) {
@@ -521,11 +578,12 @@ int mpc_solve_trace(const mpc_float x0[NX], const mpc_float ref[NXH],
     for (i = 0; i < NX; ++i) {
         ws.x0[i] = x0[i] - mpc_x_trim[i];
     }
-    for (i = 0; i < NXH; ++i) {
-        ws.ref[i] = ref[i] - mpc_x_trim[i % NX];
+    for (k = 0; k < H; ++k) {
+        for (i = 0; i < NX; ++i) {
+            ws.ref[k * NX + i] = ref[k * NX + i] - mpc_x_trim[i];
+        }
     }
     free_response();
-    gamma_transpose(ws.c, ws.q);
     if (ws.warm) {
         shift_warm_start();
     } else {
@@ -533,51 +591,86 @@ int mpc_solve_trace(const mpc_float x0[NX], const mpc_float ref[NXH],
     }
 
     if (MPC_UNCONSTRAINED_SHORTCUT && try_unconstrained()) {
+        /* Exact: no stopping test is run, the residuals are reported as 0. */
         status = MPC_SOLVED;
-        (void)converged(&prim, &dual, &pscale, &dscale);
+        accepted = 1;
     } else {
-        gamma_times(ws.x, ws.gx);
+        gamma_transpose(ws.c, ws.q);
+        ws.q_norm = (real)0;
         for (i = 0; i < N; ++i) {
-            ws.z_u[i] = clampr(ws.x[i], mpc_u_min[i % NU], mpc_u_max[i % NU]);
+            ws.q_norm = maxr(ws.q_norm, absr(ws.q[i]));
+        }
+        gamma_times(ws.x, ws.gx);
+        for (k = 0; k < H; ++k) {
+            for (i = 0; i < NU; ++i) {
+                ws.z_u[k * NU + i] = clampr(ws.x[k * NU + i], mpc_u_min[i], mpc_u_max[i]);
+            }
         }
         for (i = 0; i < NXH; ++i) {
             ws.z_x[i] = clampr(ws.gx[i], ws.lo_x[i], ws.hi_x[i]);
         }
         for (it = 1; it <= MPC_MAX_ITER; ++it) {
-            admm_iteration();
+            admm_iteration(&prim, &pscale);
             iterations = it;
             if (cost_trace) {
-                for (i = 0; i < N; ++i) {
-                    ws.xt[i] = clampr(ws.x[i], mpc_u_min[i % NU], mpc_u_max[i % NU]);
+                for (k = 0; k < H; ++k) {
+                    for (i = 0; i < NU; ++i) {
+                        ws.xt[k * NU + i] = clampr(ws.x[k * NU + i], mpc_u_min[i], mpc_u_max[i]);
+                    }
                 }
                 cost_trace[it - 1] = objective(ws.xt);
             }
             if (it % MPC_CHECK_INTERVAL == 0 || it == MPC_MAX_ITER) {
-                if (converged(&prim, &dual, &pscale, &dscale)) {
-                    status = MPC_SOLVED;
-                    break;
-                }
-                if (it % MPC_ADAPT_INTERVAL == 0) {
-                    ws.level = adapt_level(ws.level, prim, pscale, dual, dscale);
+                /* The dual residual costs two adjoint passes: only when it can matter. */
+                const int prim_ok = prim <= eps_abs + eps_rel * pscale;
+                const int adapt = it % MPC_ADAPT_INTERVAL == 0;
+                if (prim_ok || adapt || it == MPC_MAX_ITER) {
+                    dual_residual(&dual, &dscale);
+                    if (prim_ok && dual <= eps_abs + eps_rel * dscale) {
+                        status = MPC_SOLVED;
+                        break;
+                    }
+                    if (adapt) {
+                        ws.level = adapt_level(ws.level, prim, pscale, dual, dscale);
+                    }
                 }
             }
         }
     }
     ws.warm = 1;
 
-    /* The command: the primal iterate clamped to the actuator bounds, plus the trim.  A value
-     * that is not inside the bounds after this (only NaN can be) gives the safe command. */
+    /* The command: the primal iterate clamped to the actuator bounds, plus the trim.  An iterate,
+     * residual or cost that is not finite (NaN, or an overflow that clamping would hide as a
+     * saturated command) cannot be trusted: safe command, NUMERICAL_ERROR, warm start cleared. */
     for (i = 0; i < N; ++i) {
-        const real lo = mpc_u_min[i % NU], hi = mpc_u_max[i % NU];
-        const real v = clampr(ws.x[i], lo, hi);
-        if (!(v >= lo && v <= hi)) {
+        if (!is_finite(ws.x[i])) {
             mpc_reset();
             return safe_command(MPC_NUMERICAL_ERROR, iterations, u, info);
         }
-        ws.xt[i] = v;
-        ws.u_out[i] = clampr(v + mpc_u_trim[i % NU], mpc_u_lo_abs[i % NU], mpc_u_hi_abs[i % NU]);
     }
-    return finish(status, iterations, prim, dual, objective(ws.xt), u, info);
+    if (accepted) {
+        for (i = 0; i < NXH; ++i) {
+            ws.gxt[i] += ws.free[i];      /* predicted states of the accepted optimum */
+        }
+        cost = objective_of(ws.xt, ws.gxt);
+    } else {
+        for (k = 0; k < H; ++k) {
+            for (i = 0; i < NU; ++i) {
+                ws.xt[k * NU + i] = clampr(ws.x[k * NU + i], mpc_u_min[i], mpc_u_max[i]);
+            }
+        }
+        cost = objective(ws.xt);
+    }
+    if (!(is_finite(cost) && is_finite(prim) && is_finite(dual))) {
+        mpc_reset();
+        return safe_command(MPC_NUMERICAL_ERROR, iterations, u, info);
+    }
+    for (k = 0; k < H; ++k) {
+        for (i = 0; i < NU; ++i) {
+            ws.u_out[k * NU + i] = clampr(ws.xt[k * NU + i] + mpc_u_trim[i], mpc_u_lo_abs[i], mpc_u_hi_abs[i]);
+        }
+    }
+    return finish(status, iterations, prim, dual, cost, u, info);
 }
 
 int mpc_solve(const mpc_float x0[NX], const mpc_float ref[NXH],
