@@ -20,8 +20,9 @@ $(STAMP): pyproject.toml constraints.txt
 
 venv: $(STAMP)
 
+# One BLAS thread: the offline tuning's small dense products are 3-4x faster that way on 2 cores.
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m pytest -q
 
 demo: $(STAMP)
 	$(BIN)/mpcgen generate --out $(OUT)/demo/pruning_robot

@@ -1,0 +1,12 @@
+# `make bench`: the solver benchmark of firmware_sim/bench.py on the default robot, H = 10, 20, 30:
+# the generated C (float64, float32) against OSQP (Python and its generated C) and DAQP on the
+# paper's closed loop, plus the float32 solver's instructions per solve on the emulated Cortex-M4F.
+# Writes BENCHMARKS.md, bench_time_vs_horizon.png and bench.json into BENCH_OUT (default: the
+# repository root, where they are committed).  A few minutes on a 2-core machine.
+# One BLAS thread: the offline rho tuning is 3-4x faster on a shared 2-core machine.
+BENCH_OUT ?= .
+BENCH_ARGS ?= --pil
+
+.PHONY: bench
+bench: $(STAMP)
+	OPENBLAS_NUM_THREADS=1 $(BIN)/mpcgen bench --out $(BENCH_OUT) --json $(BENCH_OUT)/bench.json $(BENCH_ARGS)
