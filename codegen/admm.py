@@ -134,10 +134,17 @@ def riccati_solve(fac: RiccatiFactor, A: np.ndarray, B: np.ndarray, g: np.ndarra
         d[k] = fac.Ginv[k] @ t
         if k > 0:
             s = h[k - 1] + A.T @ s - fac.K[k].T @ t
-    U = np.empty_like(g)
-    X = np.empty_like(h)
+    return _forward_pass(fac, A, B, d, h.shape)
+
+
+def _forward_pass(fac: RiccatiFactor, A: np.ndarray, B: np.ndarray, d: np.ndarray,
+                  state_shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Forward pass of both Riccati solves: u_k = d_k − K_k x_k, x_{k+1} = A x_k + B u_k from x_0 = 0;
+    returns (U, X = ΓU)."""
+    U = np.empty_like(d)
+    X = np.empty(state_shape)
     x = np.zeros(A.shape[0])
-    for k in range(H):
+    for k in range(d.shape[0]):
         U[k] = d[k] - fac.K[k] @ x
         x = A @ x + B @ U[k]
         X[k] = x
@@ -156,14 +163,7 @@ def riccati_solve_exact(fac: RiccatiFactor, A: np.ndarray, B: np.ndarray,
         d[k] = fac.LbT[k].T @ s
         if k > 0:
             s = h[k - 1] + fac.Acl[k].T @ s
-    U = np.empty_like(d)
-    X = np.empty_like(h)
-    x = np.zeros(A.shape[0])
-    for k in range(H):
-        U[k] = d[k] - fac.K[k] @ x
-        x = A @ x + B @ U[k]
-        X[k] = x
-    return U, X
+    return _forward_pass(fac, A, B, d, h.shape)
 
 
 def gamma_transpose(A: np.ndarray, B: np.ndarray, v: np.ndarray) -> np.ndarray:
