@@ -113,17 +113,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
     for (step = 0; step < steps; ++step) {
         const char *broken;
         int rc;
-        memcpy(x0_copy, x0, sizeof x0);
-        memcpy(ref_copy, ref, sizeof ref);
-        if (use_trace) {
-            for (i = 0; i < MPC_MAX_ITER; ++i) {
-                trace[i] = CHECK_TRACE_SENTINEL;
-            }
-            rc = mpc_solve_trace(x0, ref, u, &info, trace);
-        } else {
-            rc = mpc_solve(x0, ref, u, &info);
-        }
-        broken = check_solve(x0, ref, x0_copy, ref_copy, rc, u, &info, use_trace ? trace : 0, &tally);
+        broken = checked_call(x0, ref, x0_copy, ref_copy, u, &info, use_trace ? trace : 0, &rc, &tally);
         if (broken) {
             fail(broken, step, rc, x0_copy, ref_copy);
         }

@@ -134,4 +134,30 @@ static const char *check_solve(const mpc_float x0[MPC_NX], const mpc_float ref[M
     return 0;
 }
 
+/* One checked call, as both drivers make it: keep copies of the inputs (x0_copy, ref_copy receive
+ * them), pre-fill the trace buffer with the sentinel when tracing, call mpc_solve_trace or
+ * mpc_solve, and check every guarantee.  *rc receives the status; returns check_solve's verdict. */
+static const char *checked_call(mpc_float x0[MPC_NX], mpc_float ref[MPC_NXH],
+                                mpc_float x0_copy[MPC_NX], mpc_float ref_copy[MPC_NXH],
+                                mpc_float u[MPC_NU], mpc_info *info, mpc_float *trace, int *rc,
+                                check_tally *tally)
+{
+    int i;
+    for (i = 0; i < MPC_NX; ++i) {
+        x0_copy[i] = x0[i];
+    }
+    for (i = 0; i < MPC_NXH; ++i) {
+        ref_copy[i] = ref[i];
+    }
+    if (trace) {
+        for (i = 0; i < MPC_MAX_ITER; ++i) {
+            trace[i] = CHECK_TRACE_SENTINEL;
+        }
+        *rc = mpc_solve_trace(x0, ref, u, info, trace);
+    } else {
+        *rc = mpc_solve(x0, ref, u, info);
+    }
+    return check_solve(x0, ref, x0_copy, ref_copy, *rc, u, info, trace, tally);
+}
+
 #endif /* SOLVER_CHECKS_H */
