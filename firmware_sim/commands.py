@@ -28,7 +28,7 @@ def build_solver(config, float_type: str | None = None, tag: str = "sil", **over
     """Generate the solver for ``config`` into a scratch folder, compile it with cffi and return
     (CompiledSolver, MpcProblem, generated folder).  The folder is removed by the caller."""
     from codegen.render import GenerateOptions, generate  # noqa: PLC0415
-    from .build import CompiledSolver  # noqa: PLC0415
+    from firmware_sim.sil.build import CompiledSolver  # noqa: PLC0415
     out = scratch_dir(tag)
     try:
         g = generate(config, out / "solver", GenerateOptions(float_type=float_type, **overrides))
@@ -61,12 +61,12 @@ def _summary_line(m: dict) -> str:
 
 
 def run_simulate(args: argparse.Namespace) -> int:
-    from .scenarios import scenario  # noqa: PLC0415
-    from .sil import metrics, run_closed_loop  # noqa: PLC0415
+    from firmware_sim.sil.scenarios import scenario  # noqa: PLC0415
+    from firmware_sim.sil.loop import metrics, run_closed_loop  # noqa: PLC0415
     if args.campaign is not None or args.sample is not None:
         if args.campaign is None or args.sample is None:
             raise ConfigError("--campaign and --sample go together")
-        from .campaign import replay  # noqa: PLC0415
+        from firmware_sim.campaign.run import replay  # noqa: PLC0415
         return replay(args)
     if not args.seconds > 0:
         raise ConfigError(f"--seconds {args.seconds}: must be positive")
@@ -102,7 +102,7 @@ def add_check_arguments(p: argparse.ArgumentParser) -> None:
 def run_check(args: argparse.Namespace) -> int:
     from codegen.condense import condense  # noqa: PLC0415
     from codegen.tune import sample_instances  # noqa: PLC0415
-    from .sil import OsqpOracle  # noqa: PLC0415
+    from firmware_sim.sil.loop import OsqpOracle  # noqa: PLC0415
     if args.samples <= 0:
         raise ConfigError(f"--samples {args.samples}: must be positive")
     config = config_from_args(args)

@@ -10,7 +10,7 @@ import pytest
 from codegen.condense import condense, problem_from_config
 from codegen.render import GenerateOptions, generate
 from codegen.robot import load_robot
-from firmware_sim.build import CompiledSolver
+from firmware_sim.sil.build import CompiledSolver
 
 
 @pytest.fixture(scope="session")

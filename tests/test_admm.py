@@ -7,7 +7,7 @@ import pytest
 from codegen.admm import (AdmmReference, AdmmSettings, SOLVED, adapt_level, build_admm_data, gamma_transpose,
                           gamma_times, rho_ladder, riccati_solve)
 from codegen.tune import admm_dense, ladder_inverses, row_rho, sample_instances
-from firmware_sim.sil import OsqpOracle
+from firmware_sim.sil.loop import OsqpOracle
 
 SETTINGS = AdmmSettings(rho_input=0.1, rho_state=30.0, eps_abs=1e-5, eps_rel=1e-6, max_iter=1000, soft_weight=1000.0)
 

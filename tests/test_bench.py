@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from codegen.cli import main
-from firmware_sim import bench
+from firmware_sim.bench import run as bench
 
 STEPS = 40          # the paper's loop has its constrained steps at the start: ADMM runs too
 
@@ -59,7 +59,7 @@ def test_markdown_and_plot_come_from_the_same_run(bench_run):
 
 def test_c_harness_returns_what_the_generated_solver_computes(tmp_path, config):
     """The C loop (bench_main.c + adapter) against the same solver through cffi, same sequence."""
-    from firmware_sim.build import CompiledSolver
+    from firmware_sim.sil.build import CompiledSolver
     seq = bench.record_sequence(config, 10, "pulse", 12, tmp_path, need_f32=False)
     exe = bench.compile_generated_harness(seq.folders["f64"], tmp_path / "bench_f64")
     run = bench.run_harness(exe, bench.generated_inputs(seq), 2, tmp_path)

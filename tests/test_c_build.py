@@ -13,8 +13,8 @@ from codegen.admm import AdmmSettings, build_admm_data
 from codegen.condense import build_problem, condense
 from codegen.render import GenerateOptions, generate, write_solver
 from codegen.targets import get_target
-from firmware_sim.build import CompiledSolver
-from firmware_sim.sil import OsqpOracle
+from firmware_sim.sil.build import CompiledSolver
+from firmware_sim.sil.loop import OsqpOracle
 from codegen.tune import sample_instances
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -7,8 +7,8 @@ import pytest
 from codegen.admm import AdmmReference, AdmmSettings, build_admm_data
 from codegen.render import GenerateOptions, generate
 from codegen.tune import sample_instances
-from firmware_sim.build import CompiledSolver
-from firmware_sim.sil import OsqpOracle
+from firmware_sim.sil.build import CompiledSolver
+from firmware_sim.sil.loop import OsqpOracle
 
 
 def _sequence(prob, count=6):
@@ -83,8 +83,8 @@ def test_float32_c_matches_osqp(solver_float, prob, qp):
 
 def test_float32_c_in_closed_loop_matches_osqp(solver_float, prob, config):
     """The paper's first 1.5 s (saturated steps included) in float32: every step within 1e-2 N."""
-    from firmware_sim.scenarios import scenario
-    from firmware_sim.sil import metrics, run_closed_loop
+    from firmware_sim.sil.scenarios import scenario
+    from firmware_sim.sil.loop import metrics, run_closed_loop
     m = metrics(run_closed_loop(solver_float, prob, config.robot, scenario("tracking"), seconds=1.5), prob)
     assert m["status_counts"] == {"solved": 150}
     assert m["iterations"]["max_first_0_5s"] > 0

@@ -22,7 +22,7 @@ from scipy.stats import binomtest
 
 from codegen.cli import main
 from codegen.robot import ConfigError, load_robot
-from firmware_sim import campaign as cp
+from firmware_sim.campaign import run as cp
 
 SECONDS = "2.5"
 SEED = 11
@@ -307,7 +307,7 @@ def test_rotor_lag_is_exact_and_stable_for_any_time_constant(config):
     """The campaign draws rotor lags down to 0 s: the plant solves the first-order lag in closed
     form, so a lag far below the RK4 sub-step (2.5 ms) does not diverge (RK4 on the lag itself
     does beyond ~2.8 lags per sub-step), and the rigid body stays close to a 25x finer solve."""
-    from firmware_sim.plant import Plant, PlantVariation
+    from firmware_sim.sil.plant import Plant, PlantVariation
     robot = config.robot
     command = np.array([robot.hover_lift + 3.0, robot.hover_lift - 2.0, robot.hover_lift, robot.hover_lift, 4.0, -4.0])
     start = np.array([robot.hover_lift] * 4 + [0.0, 0.0])

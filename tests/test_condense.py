@@ -4,7 +4,7 @@ import osqp
 
 from codegen.condense import prediction_matrices, sparse_qp
 from codegen.tune import sample_instances
-from firmware_sim.sil import OsqpOracle, _quiet_stdout
+from firmware_sim.sil.loop import OsqpOracle, _quiet_stdout
 
 
 def test_prediction_matches_simulation(prob, rng):

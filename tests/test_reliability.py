@@ -26,7 +26,7 @@ from codegen.condense import condense, problem_from_config
 from codegen.render import GenerateOptions, generate
 from codegen.robot import default_robot_path, load_robot
 from codegen.tune import sample_instances
-from firmware_sim.build import CompiledSolver
+from firmware_sim.sil.build import CompiledSolver
 
 FLOAT_TYPES = ["double", "float"]
 

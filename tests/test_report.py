@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 from codegen.cli import main
-from firmware_sim import report
-from firmware_sim.scenarios import scenario
-from firmware_sim.sil import Trajectory, recovered_at
-from firmware_sim.torque_authority import axis_authority, lateral_saw_limit
+from firmware_sim.report import run as report
+from firmware_sim.sil.scenarios import scenario
+from firmware_sim.sil.loop import Trajectory, recovered_at
+from firmware_sim.sil.torque_authority import axis_authority, lateral_saw_limit
 
 SECONDS = 4.0
 

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from codegen.model import euler_rate_matrix
-from firmware_sim.plant import Plant, PlantVariation
-from firmware_sim.scenarios import load_scenarios, scenario
-from firmware_sim.sil import run_closed_loop
+from firmware_sim.sil.plant import Plant, PlantVariation
+from firmware_sim.sil.scenarios import load_scenarios, scenario
+from firmware_sim.sil.loop import run_closed_loop
 
-RAW = tomllib.loads((resources.files("firmware_sim") / "scenarios.toml").read_text())["scenario"]
+RAW = tomllib.loads((resources.files("firmware_sim.sil") / "scenarios.toml").read_text())["scenario"]
 HOVER_STEPS_TS = 0.01
 
 

@@ -34,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from codegen.render import GenerateOptions, generate  # noqa: PLC0415
     from codegen.robot import ConfigError  # noqa: PLC0415
-    from .build import FuzzError, compile_fuzzer, fuzz_config, run_fuzzer  # noqa: PLC0415
+    from firmware_sim.fuzz.build import FuzzError, compile_fuzzer, fuzz_config, run_fuzzer  # noqa: PLC0415
 
     out = Path(args.out)
     found: list[Path] = []

@@ -25,8 +25,8 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
-from . import PilError
-from .protocol import Layout
+from firmware_sim.pil import PilError
+from firmware_sim.pil.protocol import Layout
 
 TOOLCHAIN_PACKAGES = "gcc-arm-none-eabi libnewlib-arm-none-eabi"
 ALLOWED_UNDEFINED = ("memcpy", "memmove", "memset")

@@ -7,8 +7,8 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-from . import PilError
-from .protocol import ICOUNT_SHIFT, Layout, Results, parse_results
+from firmware_sim.pil import PilError
+from firmware_sim.pil.protocol import ICOUNT_SHIFT, Layout, Results, parse_results
 
 QEMU = "qemu-system-arm"
 EXIT_MEANINGS = {10: "a semihosting file could not be opened, read or written",

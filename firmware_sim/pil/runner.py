@@ -39,7 +39,7 @@ class Samples:
 
 def _steps(ts: float) -> tuple[int, int, int]:
     """(tracking steps, first pulse step, pulse steps from there) of the two scenarios."""
-    from ..scenarios import scenario  # noqa: PLC0415
+    from firmware_sim.sil.scenarios import scenario  # noqa: PLC0415
     tracking, pulse = scenario(SCENARIOS[0]), scenario(SCENARIOS[1])
     pulse_step = int(round(min(p.start for p in pulse.pulses) / ts)) if pulse.pulses else 0
     return int(round(tracking.seconds / ts)), pulse_step, int(round(pulse.seconds / ts)) - pulse_step
@@ -58,8 +58,8 @@ def closed_loop_samples(config, prob, host_solver, count: int) -> Samples:
 
     from codegen.robot import ConfigError  # noqa: PLC0415
 
-    from ..scenarios import scenario  # noqa: PLC0415
-    from ..sil import run_closed_loop  # noqa: PLC0415
+    from firmware_sim.sil.scenarios import scenario  # noqa: PLC0415
+    from firmware_sim.sil.loop import run_closed_loop  # noqa: PLC0415
 
     tracking, pulse = scenario(SCENARIOS[0]), scenario(SCENARIOS[1])
     tracking_steps, pulse_step, pulse_steps = _steps(prob.ts)
@@ -125,8 +125,8 @@ def run_on_target(build, samples: Samples, timeout_s: float | None = None) -> Ta
     """Run the samples on QEMU with the cross-compiled firmware ``build``."""
     import numpy as np  # noqa: PLC0415
 
-    from .protocol import solve_vectors  # noqa: PLC0415
-    from .qemu import run_firmware  # noqa: PLC0415
+    from firmware_sim.pil.protocol import solve_vectors  # noqa: PLC0415
+    from firmware_sim.pil.qemu import run_firmware  # noqa: PLC0415
 
     vectors = solve_vectors(build.layout, samples.x0, samples.ref, samples.reset)
     timeout = timeout_s if timeout_s is not None else 120.0 + 2.0 * len(samples)
@@ -170,7 +170,7 @@ def compare(target: TargetRun, host: SolveRecord, tolerance: float) -> dict:
 
 
 def _status_name(code: int) -> str:
-    from ..build import STATUS_NAMES  # noqa: PLC0415
+    from firmware_sim.sil.build import STATUS_NAMES  # noqa: PLC0415
     return STATUS_NAMES.get(code, f"status_{code}")
 
 
@@ -186,9 +186,9 @@ def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int = 5
     from codegen.robot import ConfigError  # noqa: PLC0415
     from codegen.targets import get_target  # noqa: PLC0415
 
-    from ..commands import build_solver  # noqa: PLC0415
-    from .cross import Bounds, cross_build, target_machine, violations  # noqa: PLC0415
-    from .protocol import INSTRUCTIONS_PER_TICK  # noqa: PLC0415
+    from firmware_sim.commands import build_solver  # noqa: PLC0415
+    from firmware_sim.pil.cross import Bounds, cross_build, target_machine, violations  # noqa: PLC0415
+    from firmware_sim.pil.protocol import INSTRUCTIONS_PER_TICK  # noqa: PLC0415
 
     say = progress or (lambda msg: None)
     bounds = bounds or Bounds()
@@ -286,7 +286,7 @@ def same_settings(config, build):
 def add_pil_arguments(p: argparse.ArgumentParser) -> None:
     from codegen.cli import add_robot_arguments  # noqa: PLC0415
 
-    from .cross import add_bound_arguments  # noqa: PLC0415
+    from firmware_sim.pil.cross import add_bound_arguments  # noqa: PLC0415
     add_robot_arguments(p)
     p.add_argument("--target", default="cortex-m4f", help="cortex-m4f | cortex-m7 (default cortex-m4f)")
     p.add_argument("--float", dest="float_type", choices=("float", "double"),
@@ -303,8 +303,8 @@ def run_pil(args: argparse.Namespace) -> int:
     from codegen.cli import config_from_args, write_json  # noqa: PLC0415
     from codegen.robot import ConfigError  # noqa: PLC0415
 
-    from .cross import bounds_from_args, check_toolchain  # noqa: PLC0415
-    from .qemu import check_qemu  # noqa: PLC0415
+    from firmware_sim.pil.cross import bounds_from_args, check_toolchain  # noqa: PLC0415
+    from firmware_sim.pil.qemu import check_qemu  # noqa: PLC0415
 
     if not args.tolerance > 0:
         raise ConfigError(f"--tolerance {args.tolerance}: must be positive")

@@ -70,7 +70,7 @@ def undisturbed(scen):
 
 
 def nominal_plant(scen):
-    from .plant import PlantVariation  # noqa: PLC0415
+    from firmware_sim.sil.plant import PlantVariation  # noqa: PLC0415
     return replace(scen, name=f"{scen.name}_nominal", plant=PlantVariation())
 
 
@@ -79,7 +79,7 @@ def is_disturbed(scen) -> bool:
 
 
 def is_varied(scen) -> bool:
-    from .plant import PlantVariation  # noqa: PLC0415
+    from firmware_sim.sil.plant import PlantVariation  # noqa: PLC0415
     return scen.plant != PlantVariation()
 
 
@@ -155,7 +155,7 @@ def iteration_cap_replay(settings: dict, prob, run, cap: int = PAPER_FIRST_STEPS
     import numpy as np  # noqa: PLC0415
     from codegen.admm import MAX_ITER, AdmmReference, AdmmSettings, build_admm_data  # noqa: PLC0415
     from codegen.condense import condense  # noqa: PLC0415
-    from .sil import OsqpOracle  # noqa: PLC0415
+    from firmware_sim.sil.loop import OsqpOracle  # noqa: PLC0415
     names = {f.name for f in dataclasses.fields(AdmmSettings)}
     base = AdmmSettings(**{k: v for k, v in settings.items() if k in names})
     full = AdmmReference(build_admm_data(prob, base))
@@ -185,7 +185,7 @@ def iteration_cap_replay(settings: dict, prob, run, cap: int = PAPER_FIRST_STEPS
 def peak_disturbance_torque(scen) -> list[float]:
     """Largest |τ| per body axis (N m) the scenario applies over its duration."""
     import numpy as np  # noqa: PLC0415
-    from .figures import sample_disturbance  # noqa: PLC0415
+    from firmware_sim.report.figures import sample_disturbance  # noqa: PLC0415
     _, tau = sample_disturbance(scen)
     return [float(v) for v in np.abs(tau).max(axis=0)] if len(tau) else [0.0, 0.0, 0.0]
 
@@ -218,7 +218,7 @@ def first_steps_bounds(traj, prob, early_s: float = EARLY_S) -> dict:
 def scenario_summary(run: FlownRun, prob, robot, baseline: FlownRun | None) -> dict:
     """sil.metrics plus the report's own: recovery, ADMM after 0.5 s, cost settling, torques."""
     import numpy as np  # noqa: PLC0415
-    from .sil import metrics, recovered_at  # noqa: PLC0415
+    from firmware_sim.sil.loop import metrics, recovered_at  # noqa: PLC0415
     traj, scen = run.traj, run.scenario
     m = metrics(traj, prob)
     its = np.asarray(traj.iterations)
@@ -717,7 +717,7 @@ def _publish(partial: Path, out: Path) -> None:
 
 def _fly(runs: list[FlownRun], solver, prob, robot) -> None:
     from tqdm import tqdm  # noqa: PLC0415
-    from .sil import run_closed_loop  # noqa: PLC0415
+    from firmware_sim.sil.loop import run_closed_loop  # noqa: PLC0415
     total = sum(int(round(r.scenario.seconds / prob.ts)) for r in runs)
     with tqdm(total=total, unit="step", file=sys.stderr, desc="report", dynamic_ncols=True) as bar:
         for r in runs:
@@ -743,7 +743,7 @@ def _save_trajectories(path: Path, runs: list[FlownRun]) -> None:
 
 def _figures(fig_dir: Path, runs: list[FlownRun], by_name: dict, selected: list, nominals: dict,
              traced: str, robot, lat: dict | None) -> list[dict]:
-    from . import figures  # noqa: PLC0415
+    from firmware_sim.report import figures  # noqa: PLC0415
     fig_dir.mkdir()
     names = [s.name for s in selected]
     main = {n: by_name[n] for n in names}
@@ -781,7 +781,7 @@ def _figures(fig_dir: Path, runs: list[FlownRun], by_name: dict, selected: list,
 def _lateral_limit(robot, all_scenarios: dict) -> dict | None:
     """The yaw-authority arithmetic for the saw of the scenario that pushes along body Y."""
     import numpy as np  # noqa: PLC0415
-    from .torque_authority import lateral_saw_limit  # noqa: PLC0415
+    from firmware_sim.sil.torque_authority import lateral_saw_limit  # noqa: PLC0415
     saws = [s for s in all_scenarios.values() if s.saw is not None]
     lateral = [s for s in saws if np.allclose(np.asarray(s.saw.direction) / np.linalg.norm(s.saw.direction), (0, 1, 0))]
     pick = (lateral or saws or [None])[0]
@@ -806,7 +806,7 @@ def run_report(args: argparse.Namespace) -> int:
     if args.seconds is not None and not (math.isfinite(args.seconds) and args.seconds > 0):
         raise ConfigError(f"--seconds {args.seconds}: must be a positive number of seconds")
     config = config_from_args(args)
-    from .scenarios import load_scenarios  # noqa: PLC0415
+    from firmware_sim.sil.scenarios import load_scenarios  # noqa: PLC0415
     known = load_scenarios()
     selected = _parse_scenarios(args.scenarios, known)
     if args.seconds is not None:
@@ -836,8 +836,8 @@ def run_report(args: argparse.Namespace) -> int:
 
 def _build_report(config, selected, known, pil, args, partial: Path, clocks: tuple[float, float], load_start) -> dict:
     import numpy as np  # noqa: PLC0415
-    from .commands import build_solver  # noqa: PLC0415
-    from .torque_authority import torque_budget  # noqa: PLC0415
+    from firmware_sim.commands import build_solver  # noqa: PLC0415
+    from firmware_sim.sil.torque_authority import torque_budget  # noqa: PLC0415
     runs, baselines, nominals, traced = plan_runs(selected)
     t0 = time.perf_counter()
     solver, prob, scratch = build_solver(config, tag="report")

@@ -7,7 +7,7 @@ from importlib import resources
 
 import numpy as np
 
-from .plant import PlantVariation
+from firmware_sim.sil.plant import PlantVariation
 
 
 @dataclass(frozen=True)
@@ -83,7 +83,7 @@ def _tuple(v):
 
 
 def load_scenarios(path=None) -> dict[str, Scenario]:
-    text = (resources.files("firmware_sim") / "scenarios.toml").read_text() if path is None else open(path).read()
+    text = (resources.files("firmware_sim.sil") / "scenarios.toml").read_text() if path is None else open(path).read()
     raw = tomllib.loads(text)
     ref = Reference(**{k: _tuple(v) for k, v in raw.get("reference", {}).items()})
     out = {}

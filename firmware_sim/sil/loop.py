@@ -14,9 +14,9 @@ from codegen.condense import CondensedQP, MpcProblem, condense
 from codegen.model import euler_rate_matrix
 from codegen.robot import RobotParams
 
-from .build import CompiledSolver
-from .plant import Plant
-from .scenarios import Scenario
+from firmware_sim.sil.build import CompiledSolver
+from firmware_sim.sil.plant import Plant
+from firmware_sim.sil.scenarios import Scenario
 
 DIVERGED_TILT_DEG = 80.0
 DIVERGED_YAW_ERROR_DEG = 90.0

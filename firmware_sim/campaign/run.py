@@ -123,7 +123,7 @@ class CampaignSpec:
 
 
 def default_campaign_path() -> Path:
-    return Path(str(resources.files("firmware_sim") / "campaign.toml"))
+    return Path(str(resources.files("firmware_sim.campaign") / "campaign.toml"))
 
 
 def _parse_draw(where: str, value) -> Draw:
@@ -275,7 +275,7 @@ class Plan:
 
 
 def make_plan(spec: CampaignSpec, seed: int, seconds: float | None = None) -> Plan:
-    from .scenarios import scenario  # noqa: PLC0415
+    from firmware_sim.sil.scenarios import scenario  # noqa: PLC0415
     try:
         base = scenario(spec.scenario)
     except KeyError as err:
@@ -288,7 +288,7 @@ def make_plan(spec: CampaignSpec, seed: int, seconds: float | None = None) -> Pl
 
 
 def plan_from_record(seed: int, spec: CampaignSpec, flight: dict) -> Plan:
-    from .scenarios import Reference  # noqa: PLC0415
+    from firmware_sim.sil.scenarios import Reference  # noqa: PLC0415
     ref = Reference(**{k: tuple(float(x) for x in v) for k, v in flight["reference"].items()})
     return Plan(seed=seed, seconds=float(flight["seconds"]), spec=spec, base_name=flight["scenario"], reference=ref,
                 x0_deg=tuple(float(v) for v in flight["x0_deg"]),
@@ -319,9 +319,9 @@ def _saw_direction(nominal, pitch_deg: float, yaw_deg: float) -> tuple[float, fl
 
 def sample_flight(plan: Plan, index: int, params: dict):
     """(Scenario, Sensing) of one sample: the base reference with the drawn plant, pulse and saw."""
-    from .plant import PlantVariation  # noqa: PLC0415
-    from .scenarios import Pulse, Saw, Scenario  # noqa: PLC0415
-    from .sil import Sensing  # noqa: PLC0415
+    from firmware_sim.sil.plant import PlantVariation  # noqa: PLC0415
+    from firmware_sim.sil.scenarios import Pulse, Saw, Scenario  # noqa: PLC0415
+    from firmware_sim.sil.loop import Sensing  # noqa: PLC0415
     s, p = plan.spec, params
     plant = PlantVariation(
         inertia_scale=(p["inertia_scale_x"], p["inertia_scale_y"], p["inertia_scale_z"]),
@@ -444,7 +444,7 @@ def compiled_solver(controller: NominalController):
     """This process's compiled solver for ``controller`` (built on first use, then reused)."""
     solver = _WORKER_SOLVERS.get(controller.sha256)
     if solver is None:
-        from .build import CompiledSolver  # noqa: PLC0415
+        from firmware_sim.sil.build import CompiledSolver  # noqa: PLC0415
         folder = Path(tempfile.mkdtemp(prefix="mpcgen-campaign-src-"))
         try:
             for name, data in controller.files:
@@ -458,7 +458,7 @@ def compiled_solver(controller: NominalController):
 
 def fly(controller: NominalController, plan: Plan, index: int, cross_check: bool = False):
     """Fly sample ``index`` (in this process): (row, error series, trajectory)."""
-    from .sil import metrics, run_closed_loop  # noqa: PLC0415
+    from firmware_sim.sil.loop import metrics, run_closed_loop  # noqa: PLC0415
     params = draw_parameters(plan.spec, plan.seed, index)
     scen, sensing = sample_flight(plan, index, params)
     solver = compiled_solver(controller)
@@ -798,7 +798,7 @@ def campaign_markdown(doc: dict, figures: list[str]) -> str:
 
 
 def write_outputs(out: Path, tmp: Path, doc: dict, series: np.ndarray) -> list[str]:
-    from .campaign_figures import write_figures  # noqa: PLC0415
+    from firmware_sim.campaign.figures import write_figures  # noqa: PLC0415
     np.savez_compressed(tmp / "error_series.npz", index=np.array([r["index"] for r in doc["samples"]]),
                         t_s=np.array(doc["aggregate"]["error_envelope_deg"]["t_s"]), error_deg=series)
     figures = write_figures(tmp, doc)

@@ -51,7 +51,7 @@ SOLVER_LABELS = {
 TOLERANCE = 1e-2          # N: an answer is "exact enough" within this of the exact optimum
 OSQP_EPS = 1e-5           # eps_abs = eps_rel of OSQP (Python and generated C), as in the issue
 OSQP_SOLVED = 1           # OSQP's status_val for "solved"
-BENCH_SOURCES = Path(__file__).resolve().parent / "bench"
+BENCH_SOURCES = Path(__file__).resolve().parent
 HOST_CFLAGS = ("-O2",)    # codegen/targets.toml, target host
 STRICT_CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
 PNG_NAME = "bench_time_vs_horizon.png"
@@ -179,9 +179,9 @@ def _settings_of(folder: Path) -> dict:
 def record_sequence(config, horizon: int, scenario_name: str, steps: int, scratch: Path,
                     need_f32: bool) -> Sequence:
     from codegen.condense import condense  # noqa: PLC0415
-    from .build import CompiledSolver  # noqa: PLC0415
-    from .scenarios import scenario  # noqa: PLC0415
-    from .sil import run_closed_loop  # noqa: PLC0415
+    from firmware_sim.sil.build import CompiledSolver  # noqa: PLC0415
+    from firmware_sim.sil.scenarios import scenario  # noqa: PLC0415
+    from firmware_sim.sil.loop import run_closed_loop  # noqa: PLC0415
     folders, prob, settings = generate_solvers(config, horizon, scratch, need_f32)
     try:
         scen = scenario(scenario_name)
@@ -217,7 +217,7 @@ def _daqp_problem(qp):
 
 def exact_solutions(seq: Sequence) -> Exact:
     import daqp  # noqa: PLC0415
-    from .sil import OsqpOracle  # noqa: PLC0415
+    from firmware_sim.sil.loop import OsqpOracle  # noqa: PLC0415
     qp, prob = seq.qp, seq.prob
     Hm, A, sense = _daqp_problem(qp)
     oracle = None
@@ -391,7 +391,7 @@ def generate_osqp_codegen(seq: Sequence, folder: Path):
     chooses ρ (embedded mode freezes ρ at generation), then osqp.codegen (embedded mode 1)."""
     import osqp  # noqa: PLC0415
     import scipy.sparse as sps  # noqa: PLC0415
-    from .sil import _quiet_stdout  # noqa: PLC0415
+    from firmware_sim.sil.loop import _quiet_stdout  # noqa: PLC0415
     qp = seq.qp
     q, l, u = qp.vectors(*seq.deviations(0))
     solver = osqp.OSQP()
@@ -444,7 +444,7 @@ def bench_osqp_codegen(seq: Sequence, passes: int, work: Path) -> dict:
 def bench_osqp_python(seq: Sequence, passes: int) -> dict:
     import osqp  # noqa: PLC0415
     import scipy.sparse as sps  # noqa: PLC0415
-    from .sil import _quiet_stdout  # noqa: PLC0415
+    from firmware_sim.sil.loop import _quiet_stdout  # noqa: PLC0415
     qp = seq.qp
     vecs = [qp.vectors(*seq.deviations(k)) for k in range(seq.steps)]
     P, C = sps.csc_matrix(np.triu(qp.P)), sps.csc_matrix(qp.C)
@@ -776,10 +776,10 @@ def pil_instructions(seqs: list[Sequence], config, exact: dict, scratch: Path) -
     The solver is generated for cortex-m4f with the ρ the host float32 build chose."""
     import json  # noqa: PLC0415
     try:
-        from .pil import PilError  # noqa: PLC0415
-        from .pil.cross import check_toolchain, cross_build  # noqa: PLC0415
-        from .pil.qemu import check_qemu  # noqa: PLC0415
-        from .pil.runner import Samples, run_on_target  # noqa: PLC0415
+        from firmware_sim.pil import PilError  # noqa: PLC0415
+        from firmware_sim.pil.cross import check_toolchain, cross_build  # noqa: PLC0415
+        from firmware_sim.pil.qemu import check_qemu  # noqa: PLC0415
+        from firmware_sim.pil.runner import Samples, run_on_target  # noqa: PLC0415
     except ImportError as err:
         return {"note": f"--pil: the processor-in-the-loop harness is not available ({err}); not measured."}
     try:
@@ -849,7 +849,7 @@ def run_bench(args: argparse.Namespace) -> int:
     args.horizon = args_h
     for h in horizons:
         config.replace("mpc", horizon=h)     # validates every horizon before any work
-    from .scenarios import scenario  # noqa: PLC0415
+    from firmware_sim.sil.scenarios import scenario  # noqa: PLC0415
     try:
         scenario(args.scenario)
     except KeyError as err:
