@@ -6,12 +6,9 @@ atomic move into place.  A failure at any stage leaves the output folder untouch
 """
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
-import os
 import re
-import tempfile
 from dataclasses import asdict, dataclass, replace
 from importlib import resources
 from pathlib import Path
@@ -25,6 +22,7 @@ from .condense import MpcProblem, condense, problem_from_config
 from .robot import ConfigError, RobotConfig
 from .targets import Target, get_target
 from .tune import choose_rho, choose_soft_weight
+from .output import check_out_dir, write_files
 
 # (template, output) pairs; "mpc" in the output name is replaced by the prefix.
 MANIFEST = (
@@ -238,54 +236,6 @@ def _environment() -> jinja2.Environment:
                               keep_trailing_newline=True, autoescape=False)
 
 
-def check_out_dir(out_dir: str | Path) -> None:
-    """A ConfigError unless ``out_dir`` is (or can be created as) a writable folder.  Probes the
-    nearest existing ancestor by creating and removing a temporary folder in it: permission bits
-    do not stop root, but a path below a regular file, /proc or a read-only mount still fail."""
-    out_dir = Path(out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise ConfigError(f"--out {out_dir}: exists and is not a folder")
-    probe = out_dir
-    while not probe.exists() and probe != probe.parent:
-        probe = probe.parent
-    if not probe.is_dir():
-        raise ConfigError(f"--out {out_dir}: output folder not writable: {probe} is a file, not a folder")
-    try:
-        os.rmdir(tempfile.mkdtemp(prefix=".mpcgen-probe-", dir=probe))
-    except OSError as err:
-        raise ConfigError(f"--out {out_dir}: output folder not writable: cannot create a folder in {probe}: "
-                          f"{err.strerror}") from None
-
-
-def _write_all(out_dir: Path, rendered: dict[str, str]) -> None:
-    """Write every file to a temporary name first, then rename them all into place: a failure
-    (disk full, file size limit, I/O error) leaves the folder as it was, and removes what this
-    call created."""
-    created: list[Path] = []
-    temps: list[tuple[str, str]] = []
-    try:
-        missing = [d for d in (out_dir, *out_dir.parents) if not d.exists()]
-        for d in reversed(missing):
-            d.mkdir()
-            created.append(d)
-        for name, text in rendered.items():
-            fd, tmp = tempfile.mkstemp(prefix=f".{name}.", dir=out_dir)
-            temps.append((name, tmp))
-            with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-                fh.write(text)
-            os.chmod(tmp, 0o644)
-    except OSError as err:
-        for _, tmp in temps:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
-        for d in reversed(created):
-            with contextlib.suppress(OSError):
-                d.rmdir()
-        raise ConfigError(f"--out {out_dir}: output folder not writable: {err.strerror}") from None
-    for name, tmp in temps:
-        os.replace(tmp, out_dir / name)
-
-
 @dataclass(frozen=True)
 class Generated:
     out_dir: Path
@@ -345,6 +295,6 @@ def write_solver(out_dir: str | Path, data: AdmmData, target: Target, double: bo
         "data_sha256": hashlib.sha256(rendered[data_name].encode()).hexdigest(),
     }
     rendered[f"{prefix}_context.json"] = json.dumps(context_json, indent=2, sort_keys=True) + "\n"
-    _write_all(out_dir, rendered)
+    write_files(out_dir, rendered)
     return Generated(out_dir=out_dir, prefix=prefix, data=data, target=target, double=double,
                      files=tuple(sorted(rendered)))
