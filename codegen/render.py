@@ -23,6 +23,7 @@ from .robot import ConfigError, RobotConfig
 from .targets import Target, get_target
 from .tune import choose_rho, choose_soft_weight
 from .output import check_out_dir, write_files
+from .problem_file import problem_document, problem_name
 
 # (template, output) pairs; "mpc" in the output name is replaced by the prefix.
 MANIFEST = (
@@ -268,12 +269,14 @@ def generate(config: RobotConfig, out_dir: str | Path, options: GenerateOptions 
     check_out_dir(out_dir)         # fail before the offline work, not after it
     prob, data, target, double, note = build(config, options)
     return write_solver(out_dir, data, target, double, options.prefix, note,
-                        robot_name=config.robot.name, source_name=Path(config.source).name)
+                        robot_name=config.robot.name, source_name=Path(config.source).name, config=config)
 
 
 def write_solver(out_dir: str | Path, data: AdmmData, target: Target, double: bool, prefix: str,
-                 note: tuple[str, ...], robot_name: str, source_name: str) -> Generated:
-    """Render the ADMM data of any problem (any nx, nu, horizon) and write the files."""
+                 note: tuple[str, ...], robot_name: str, source_name: str,
+                 config: RobotConfig | None = None) -> Generated:
+    """Render the ADMM data of any problem (any nx, nu, horizon) and write the files, with the
+    problem file that describes them (``config``: the robot file they came from, if any)."""
     out_dir = Path(out_dir)
     prob = data.prob
     if not _PREFIX_RE.match(prefix):
@@ -295,6 +298,10 @@ def write_solver(out_dir: str | Path, data: AdmmData, target: Target, double: bo
         "data_sha256": hashlib.sha256(rendered[data_name].encode()).hexdigest(),
     }
     rendered[f"{prefix}_context.json"] = json.dumps(context_json, indent=2, sort_keys=True) + "\n"
+    rendered[problem_name(prefix)] = problem_document(
+        prob=prob, settings=data.settings, rho_note=note, config=config, generator="mpcgen", version=__version__,
+        prefix=prefix, target=target.name, float_type=context_json["float"], robot_file=source_name,
+        files=rendered, data_file=data_name)
     write_files(out_dir, rendered)
     return Generated(out_dir=out_dir, prefix=prefix, data=data, target=target, double=double,
                      files=tuple(sorted(rendered)))

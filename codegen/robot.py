@@ -242,6 +242,12 @@ def _check_consistency(config: RobotConfig) -> None:
         raise ConfigError(f"{src}: robot.booster_force: hover infeasible: needs 0 N from each booster, outside [{blo}, {bhi}] N")
 
 
+def config_from_tables(raw: dict[str, Any], source: str) -> RobotConfig:
+    """A RobotConfig from the robot file's tables (``dataclasses.asdict`` of each section reads
+    back equal), validated like the file; errors name ``source``."""
+    return _build(raw, source)
+
+
 def load_robot(path: str | Path | None = None) -> RobotConfig:
     """Read and validate a robot file (the shipped default when ``path`` is None)."""
     p = Path(path) if path is not None else default_robot_path()
