@@ -8,7 +8,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from codegen.cli import add_robot_arguments, config_from_args, scratch_dir, write_json
+from codegen.cli import add_robot_arguments, config_from_args, write_json
 from codegen.robot import ConfigError
 
 
@@ -25,25 +25,24 @@ def _parse_x0(text: str | None) -> tuple[float, ...] | None:
 
 
 def build_solver(config, float_type: str | None = None, tag: str = "sil", **overrides):
-    """Generate the solver for ``config`` into a scratch folder, compile it with cffi and return
-    (CompiledSolver, MpcProblem, generated folder).  The folder is removed by the caller."""
-    from codegen.render import GenerateOptions, generate  # noqa: PLC0415
-    from firmware_sim.sil.build import CompiledSolver  # noqa: PLC0415
-    out = scratch_dir(tag)
-    try:
-        g = generate(config, out / "solver", GenerateOptions(float_type=float_type, **overrides))
-        return CompiledSolver(g.out_dir), g.data.prob, out
-    except BaseException:
-        shutil.rmtree(out, ignore_errors=True)
-        raise
+    """(CompiledSolver, MpcProblem, scratch folder) of ``config`` generated into a scratch folder;
+    the caller removes the folder.  A thin wrapper over firmware_sim.solver.obtain for the
+    commands not yet on the loader."""
+    # removed at integration
+    from firmware_sim.solver import obtain  # noqa: PLC0415
+    loaded = obtain(config, float_type, tag, **overrides)
+    return loaded.solver, loaded.problem, loaded.scratch
 
 
 def add_simulate_arguments(p: argparse.ArgumentParser) -> None:
+    from firmware_sim.solver import add_solver_argument  # noqa: PLC0415
     add_robot_arguments(p)
+    add_solver_argument(p)
     p.add_argument("--seconds", type=float, default=10.0, metavar="T", help="flight time (default 10 s)")
     p.add_argument("--scenario", default="tracking", help="scenario from firmware_sim/scenarios.toml (default tracking)")
     p.add_argument("--x0", metavar="LIST", help="initial [roll, pitch, yaw] deg and their rates deg/s, e.g. 30,0,0,0,0,0")
-    p.add_argument("--float", dest="float_type", choices=("float", "double"), default="double")
+    p.add_argument("--float", dest="float_type", choices=("float", "double"),
+                   help="float type of the generated solver (default double; with --solver: the folder's)")
     p.add_argument("--no-osqp", action="store_true", help="skip the per-step OSQP cross-check")
     p.add_argument("--campaign", metavar="FILE", help="replay one sample of a campaign.json")
     p.add_argument("--sample", type=int, metavar="I", help="the sample index to replay (with --campaign)")
@@ -60,17 +59,29 @@ def _summary_line(m: dict) -> str:
             f"bound violation {m['input_bound_violation']:g} N, statuses {m['status_counts']}")
 
 
+def solver_line(loaded) -> str:
+    """Which solver flies: the folder given with --solver, or the one generated for the run."""
+    doc = loaded.extra["document"]
+    what = (f"prefix {doc['prefix']}, {doc['float']}, H={loaded.problem.horizon}, ts {loaded.problem.ts:g} s, "
+            f"from {doc['robot_file']}, data sha256 {doc['data_sha256'][:12]}")
+    if loaded.scratch is not None:
+        return f"solver: generated for this run into a scratch folder ({what})"
+    return f"solver: {loaded.folder} ({what})"
+
+
 def run_simulate(args: argparse.Namespace) -> int:
     from firmware_sim.sil.scenarios import scenario  # noqa: PLC0415
     from firmware_sim.sil.loop import metrics, run_closed_loop  # noqa: PLC0415
+    from firmware_sim.solver import from_args  # noqa: PLC0415
     if args.campaign is not None or args.sample is not None:
         if args.campaign is None or args.sample is None:
             raise ConfigError("--campaign and --sample go together")
+        if args.solver is not None:
+            raise ConfigError("--solver and --campaign: a campaign sample replays the campaign's own solver")
         from firmware_sim.campaign.run import replay  # noqa: PLC0415
         return replay(args)
     if not args.seconds > 0:
         raise ConfigError(f"--seconds {args.seconds}: must be positive")
-    config = config_from_args(args)
     try:
         scen = scenario(args.scenario)
     except KeyError as err:
@@ -78,12 +89,18 @@ def run_simulate(args: argparse.Namespace) -> int:
     x0 = _parse_x0(args.x0)
     if x0 is not None:
         scen = replace(scen, x0_deg=x0)
-    solver, prob, scratch = build_solver(config, args.float_type)
-    try:
-        traj = run_closed_loop(solver, prob, config.robot, scen, cross_check=not args.no_osqp, seconds=args.seconds)
-    finally:
-        shutil.rmtree(scratch, ignore_errors=True)
-    m = metrics(traj, prob)
+    float_type = args.float_type if args.solver else (args.float_type or "double")
+    with from_args(args, float_type) as loaded:
+        if loaded.config is None:
+            raise ConfigError(f"--solver {args.solver}: records no robot file (rendered from a bare problem): "
+                              "no plant to fly")
+        print(solver_line(loaded))
+        traj = run_closed_loop(loaded.solver, loaded.problem, loaded.config.robot, scen,
+                               cross_check=not args.no_osqp, seconds=args.seconds)
+    m = metrics(traj, loaded.problem)
+    doc = loaded.extra["document"]
+    m["solver"] = {"folder": None if loaded.scratch is not None else str(loaded.folder),
+                   "robot_file": doc["robot_file"], "float": doc["float"], "data_sha256": doc["data_sha256"]}
     write_json(args.json, m)
     print(_summary_line(m))
     return 0

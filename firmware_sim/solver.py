@@ -64,10 +64,27 @@ def add_solver_argument(p: argparse.ArgumentParser) -> None:
                    help="fly this generated folder (e.g. generated_c/pruning_robot) instead of generating one")
 
 
+# What a generated folder fixes: asking for any of these together with --solver would need a regeneration.
+_REGENERATING_FLAGS = (("robot", "--robot"), ("horizon", "--horizon"), ("ts", "--ts"))
+
+
 def from_args(args: argparse.Namespace, float_type: str | None = None, tag: str = "sil", **options) -> LoadedSolver:
-    """``--solver DIR`` loaded, or the robot file (with --robot/--horizon/--ts) generated and loaded."""
+    """``--solver DIR`` loaded, or the robot file (with --robot/--horizon/--ts) generated and loaded.
+    With ``--solver``, a robot option, a ``float_type`` or a GenerateOptions value (target, prefix)
+    the folder was not generated with is refused in one line: flying it would need a regeneration."""
     folder = getattr(args, "solver", None)
     if folder:
+        for attr, flag in _REGENERATING_FLAGS:
+            if getattr(args, attr, None) is not None:
+                raise ConfigError(f"--solver {folder} flies the folder as generated: {flag} would need a "
+                                  f"regeneration (drop {flag}, or drop --solver to generate)")
+        doc, _ = read_problem_file(Path(folder))
+        wanted = {"float": float_type, **{k: v for k, v in options.items() if k in ("target", "prefix")}}
+        for key, value in wanted.items():
+            if value is not None and value != doc[key]:
+                flag = "--float" if key == "float" else f"--{key}"
+                raise ConfigError(f"--solver {folder}: generated with {key} {doc[key]}; {flag} {value} would "
+                                  f"need a regeneration (drop {flag}, or drop --solver to generate)")
         return load(folder)
     from codegen.cli import config_from_args  # noqa: PLC0415
     return obtain(config_from_args(args), float_type, tag, **options)
