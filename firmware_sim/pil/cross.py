@@ -92,8 +92,24 @@ def _first_error(text: str) -> str:
     return lines[-1].strip() if lines else "no output"
 
 
-def build_firmware(solver_dir: str | Path, build_dir: str | Path, echo: bool = False) -> FirmwareBuild:
-    """Build libmpc.a and pil_firmware.elf from a generated folder with firmware.mk."""
+def retargeted_cflags(solver_dir: Path, generated_for, target) -> str:
+    """The folder's MPC_CFLAGS (its mpc.mk: C standard and warnings, then its target's flags) with
+    the flags of ``generated_for`` replaced by those of ``target``: the same C built for another
+    board, e.g. a host folder cross-compiled for a Cortex-M of the same float type."""
+    mk = solver_dir / f"{PREFIX}.mk"
+    line = next((ln for ln in mk.read_text().splitlines() if ln.startswith(f"{PREFIX.upper()}_CFLAGS :=")), "")
+    flags, tail = line.partition(":=")[2].strip(), " ".join(generated_for.cflags)
+    if not line or not flags.endswith(tail):
+        raise PilError(f"{mk}: no {PREFIX.upper()}_CFLAGS ending in the flags of target {generated_for.name} "
+                       f"({tail}); cannot build it for {target.name}")
+    return f"{flags[:len(flags) - len(tail)].strip()} {' '.join(target.cflags)}".strip()
+
+
+def build_firmware(solver_dir: str | Path, build_dir: str | Path, echo: bool = False,
+                   target_name: str | None = None) -> FirmwareBuild:
+    """Build libmpc.a and pil_firmware.elf from a generated folder with firmware.mk, for the target
+    it was generated for, or for ``target_name`` (the folder's C with that board's compiler and
+    flags; the caller checks the float type suits the board's FPU)."""
     import json  # noqa: PLC0415
     from codegen.targets import get_target  # noqa: PLC0415
 
@@ -106,10 +122,12 @@ def build_firmware(solver_dir: str | Path, build_dir: str | Path, echo: bool = F
     if not context_file.exists():
         raise PilError(f"{solver_dir}: no {PREFIX}_context.json (generate the solver with prefix {PREFIX})")
     ctx = json.loads(context_file.read_text())
-    target = get_target(ctx["target"])
+    target = get_target(target_name or ctx["target"])
     machine = target_machine(target)
     cmd = ["make", "--no-print-directory", "-f", str(pil_dir() / "firmware.mk"), f"SOLVER={solver_dir}",
            f"BUILD={build_dir}", f"LDSCRIPT={machine}.ld"]
+    if target.name != ctx["target"]:
+        cmd += [f"MPC_CC={target.cc}", f"MPC_CFLAGS={retargeted_cflags(solver_dir, get_target(ctx['target']), target)}"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if echo:
         sys.stdout.write(proc.stdout)

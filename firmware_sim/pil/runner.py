@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 DEFAULT_TOLERANCE_N = 1e-2
+DEFAULT_TARGET = "cortex-m4f"
 SCENARIOS = ("tracking", "pulse")
 
 
@@ -176,8 +177,11 @@ def _status_name(code: int) -> str:
 
 def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int = 50, float_type: str | None = None,
                        build_dir: str | Path | None = None, tolerance: float = DEFAULT_TOLERANCE_N,
-                       bounds=None, progress=None) -> dict:
-    """The whole PIL run; returns the report (the `mpcgen pil` JSON)."""
+                       bounds=None, progress=None, solver=None) -> dict:
+    """The whole PIL run; returns the report (the `mpcgen pil` JSON).  ``solver``: a LoadedSolver
+    (``--solver DIR``) cross-built and flown as it is; otherwise the solver is generated for the
+    target from ``config`` into ``build_dir``/solver.  Either way the target runs the folder's C,
+    and the host's same-precision solver is that folder compiled on the host."""
     import shutil  # noqa: PLC0415
     import tempfile  # noqa: PLC0415
 
@@ -186,14 +190,17 @@ def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int = 5
     from codegen.robot import ConfigError  # noqa: PLC0415
     from codegen.targets import get_target  # noqa: PLC0415
 
-    from firmware_sim.commands import build_solver  # noqa: PLC0415
-    from firmware_sim.pil.cross import Bounds, cross_build, target_machine, violations  # noqa: PLC0415
+    from firmware_sim.pil.cross import Bounds, build_firmware, cross_build, size_report, target_machine, violations  # noqa: PLC0415,E501
     from firmware_sim.pil.protocol import INSTRUCTIONS_PER_TICK  # noqa: PLC0415
+    from firmware_sim.solver import load, obtain  # noqa: PLC0415
 
     say = progress or (lambda msg: None)
     bounds = bounds or Bounds()
     target = get_target(target_name)
     target_machine(target)
+    if solver is not None:
+        check_flies_on(solver, target)
+        config = solver.config
     most = max_samples(config)
     if not 1 <= samples <= most:
         raise ConfigError(f"--samples {samples}: must be between 1 and {most}")
@@ -201,27 +208,40 @@ def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int = 5
     if build_dir is None:
         scratch = Path(tempfile.mkdtemp(prefix="mpcgen-pil-"))
         build_dir = scratch
-    host_dirs = []
+    loaded = []
     try:
-        say(f"generating and cross-compiling for {target.name}")
-        build, size = cross_build(config, target.name, build_dir, float_type)
-        host_config = same_settings(config, build)
+        if solver is None:
+            say(f"generating and cross-compiling for {target.name}")
+            build, _ = cross_build(config, target.name, build_dir, float_type)
+            flown = load(build.solver_dir)
+            loaded.append(flown)
+        else:
+            say(f"cross-compiling {solver.folder} for {target.name}")
+            flown = solver
+            build = build_firmware(solver.folder, Path(build_dir) / "build", target_name=target.name)
+        size = size_report(build)
+        if build.layout.double:
+            host64 = flown.solver
+        else:
+            say("generating the float64 twin of the solver (same problem and settings) for the reference")
+            twin = obtain(same_settings(config, flown.settings), "double", tag="pil")
+            loaded.append(twin)
+            if not same_problem(twin.problem, flown.problem):
+                raise ConfigError(f"{flown.folder}: its recorded robot file no longer gives its problem "
+                                  "(another mpcgen version?): regenerate the folder")
+            host64 = twin.solver
         say("flying the closed loop on the host (float64) for the test states")
-        host64, prob, d = build_solver(host_config, "double", tag="pil")
-        host_dirs.append(d)
-        chosen = closed_loop_samples(host_config, prob, host64, samples)
+        chosen = closed_loop_samples(config, flown.problem, host64, samples)
         say(f"running {len(chosen)} solves on QEMU {build.machine}")
         on_target = run_on_target(build, chosen)
         on_host = replay_on_host(host64, chosen)
-        if build.layout.double:
-            same = on_host
-        else:
-            host32, _, d = build_solver(host_config, "float", tag="pil")
-            host_dirs.append(d)
-            same = replay_on_host(host32, chosen)
+        same = on_host if build.layout.double else replay_on_host(flown.solver, chosen)
+        prob = flown.problem
     finally:
-        for d in host_dirs + ([scratch] if scratch is not None else []):
-            shutil.rmtree(d, ignore_errors=True)
+        for item in loaded:
+            item.close()
+        if scratch is not None:
+            shutil.rmtree(scratch, ignore_errors=True)
     result = compare(on_target, on_host, tolerance)
     over = violations(size, bounds)
     failures = list(over)
@@ -237,6 +257,8 @@ def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int = 5
         "machine": build.machine,
         "float": size.float_type,
         "robot": config.robot.name,
+        "solver": {"folder": None if solver is None else str(solver.folder),
+                   "generated": solver is None, "data_sha256": flown.extra["document"]["data_sha256"]},
         "horizon": prob.horizon,
         "samples": len(chosen),
         "sample_runs": chosen.origin,
@@ -273,22 +295,52 @@ def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int = 5
     }
 
 
-def same_settings(config, build):
-    """The robot config with rho fixed to what the target's generation chose, so the host
-    solvers are generated with exactly the target's settings (and without re-tuning)."""
-    import json  # noqa: PLC0415
+def same_settings(config, settings: dict):
+    """The robot config with rho fixed to what the target's generation chose (``settings``: the
+    folder's recorded ones), so the float64 twin has exactly the target's settings, untuned."""
     if config.solver.rho != "auto":
         return config
-    ctx = json.loads((build.solver_dir / "mpc_context.json").read_text())
-    return config.replace("solver", rho=[ctx["settings"]["rho_input"], ctx["settings"]["rho_state"]])
+    return config.replace("solver", rho=[settings["rho_input"], settings["rho_state"]])
+
+
+def same_problem(a, b) -> bool:
+    """Every array and number of two MpcProblems equal, bit for bit."""
+    import dataclasses  # noqa: PLC0415
+
+    import numpy as np  # noqa: PLC0415
+    return all(np.array_equal(getattr(a, f.name), getattr(b, f.name)) if isinstance(getattr(a, f.name), np.ndarray)
+               else getattr(a, f.name) == getattr(b, f.name) for f in dataclasses.fields(a))
+
+
+def check_flies_on(solver, target) -> None:
+    """One line when a loaded folder cannot run on ``target`` as it is."""
+    from codegen.robot import ConfigError  # noqa: PLC0415
+
+    from firmware_sim.pil.cross import PREFIX  # noqa: PLC0415
+    doc = solver.extra["document"]
+    if solver.config is None:
+        raise ConfigError(f"--solver {solver.folder}: records no robot file (rendered from a bare problem): "
+                          "no closed loop to take the test states from")
+    if doc["prefix"] != PREFIX:
+        raise ConfigError(f"--solver {solver.folder}: prefix {doc['prefix']}; the PIL firmware calls {PREFIX}_solve: "
+                          f"generate with --prefix {PREFIX}")
+    if doc["float"] == "double" and target.float == "float":
+        from codegen.targets import TARGETS  # noqa: PLC0415
+        others = [t.name for t in TARGETS.values() if t.float == "double" and t.qemu_machine]
+        raise ConfigError(f"--solver {solver.folder}: a double solver, and {target.name}'s FPU is single precision "
+                          f"(double would run in software): generate it with --float float"
+                          + (f", or use --target {' or '.join(others)}" if others else ""))
 
 
 def add_pil_arguments(p: argparse.ArgumentParser) -> None:
     from codegen.cli import add_robot_arguments  # noqa: PLC0415
 
     from firmware_sim.pil.cross import add_bound_arguments  # noqa: PLC0415
+    from firmware_sim.solver import add_solver_argument  # noqa: PLC0415
     add_robot_arguments(p)
-    p.add_argument("--target", default="cortex-m4f", help="cortex-m4f | cortex-m7 (default cortex-m4f)")
+    add_solver_argument(p)
+    p.add_argument("--target", help=f"cortex-m4f | cortex-m7 (default {DEFAULT_TARGET}; with --solver: the "
+                                    f"folder's target if it is a board, else {DEFAULT_TARGET})")
     p.add_argument("--float", dest="float_type", choices=("float", "double"),
                    help="float type on the target (default: the target's: float on cortex-m4f, double on cortex-m7)")
     p.add_argument("--samples", type=int, default=50, metavar="N", help="closed-loop states to run (default 50)")
@@ -305,26 +357,39 @@ def run_pil(args: argparse.Namespace) -> int:
 
     from firmware_sim.pil.cross import bounds_from_args, check_toolchain  # noqa: PLC0415
     from firmware_sim.pil.qemu import check_qemu  # noqa: PLC0415
+    from firmware_sim.solver import from_args  # noqa: PLC0415
 
     if not args.tolerance > 0:
         raise ConfigError(f"--tolerance {args.tolerance}: must be positive")
     if args.samples <= 0:
         raise ConfigError(f"--samples {args.samples}: must be positive")
     bounds = bounds_from_args(args)
-    config = config_from_args(args)
     check_toolchain()
     check_qemu()
 
     def say(msg: str) -> None:
         print(f"pil: {msg}", file=sys.stderr, flush=True)
 
-    report = run_pil_experiment(config, args.target, args.samples, args.float_type, args.build_dir,
-                                args.tolerance, bounds, progress=say)
+    if args.solver is None:
+        report = run_pil_experiment(config_from_args(args), args.target or DEFAULT_TARGET, args.samples,
+                                    args.float_type, args.build_dir, args.tolerance, bounds, progress=say)
+    else:
+        with from_args(args, args.float_type) as solver:
+            target = args.target or folder_board(solver.extra["document"]["target"]) or DEFAULT_TARGET
+            print(f"pil: flying {solver.folder} on {target}", flush=True)
+            report = run_pil_experiment(None, target, args.samples, None, args.build_dir, args.tolerance,
+                                        bounds, progress=say, solver=solver)
     write_json(args.json, report)
     print(summary(report))
     for failure in report["failures"]:
         print(f"pil: FAILED: {failure}", file=sys.stderr)
     return 0 if report["passed"] else 1
+
+
+def folder_board(target_name: str) -> str | None:
+    """The folder's target if it is a board PIL can emulate (None for host)."""
+    from codegen.targets import get_target  # noqa: PLC0415
+    return target_name if get_target(target_name).qemu_machine else None
 
 
 def summary(report: dict) -> str:
