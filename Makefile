@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed-stamp
 OUT ?= out
 TARGET ?= cortex-m4f
 
-.PHONY: all venv test demo regenerate clean
+.PHONY: all venv $(VENV) test demo regenerate clean
 
 all: test
 
@@ -18,7 +18,9 @@ $(STAMP): pyproject.toml constraints.txt
 	$(BIN)/python -m pip install -q -c constraints.txt -e '.[test]'
 	@touch $(STAMP)
 
-venv: $(STAMP)
+# `make venv` (or `make .venv`): create .venv and install the package editable with its test
+# extras, at the versions pinned in constraints.txt; again after pyproject.toml or constraints.txt change.
+venv $(VENV): $(STAMP)
 
 # One BLAS thread: the offline tuning's small dense products are 3-4x faster that way on 2 cores.
 test: $(STAMP)
