@@ -50,10 +50,12 @@ def add_simulate_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _summary_line(m: dict) -> str:
-    r = m["rms_error_deg"]
+    r = m["rms_error_deg"]          # None for flights shorter than the 1 s the RMS skips
+    rms = ("n/a (it is taken over t >= 1 s)" if None in (r["roll"], r["pitch"], r["yaw"])
+           else f"{r['roll']:.3f}/{r['pitch']:.3f}/{r['yaw']:.3f} deg")
     its = m["iterations"]
     return (f"{m['scenario']}: {m['steps']} steps, RMS error roll/pitch/yaw "
-            f"{r['roll']:.3f}/{r['pitch']:.3f}/{r['yaw']:.3f} deg, iterations max {its['max']} "
+            f"{rms}, iterations max {its['max']} "
             f"median {its['median']:g}, solve {m['solve_time_us']['median']:.1f} us median "
             f"(p99 {m['solve_time_us']['p99']:.1f}), OSQP diff {m['osqp_max_abs_diff'] if m['osqp_max_abs_diff'] is not None else 'n/a'} N, "
             f"bound violation {m['input_bound_violation']:g} N, statuses {m['status_counts']}")
@@ -95,12 +97,13 @@ def run_simulate(args: argparse.Namespace) -> int:
             raise ConfigError(f"--solver {args.solver}: records no robot file (rendered from a bare problem): "
                               "no plant to fly")
         print(solver_line(loaded))
+        doc = loaded.extra["document"]
+        flown = {"folder": None if loaded.scratch is not None else str(loaded.folder),   # None: generated
+                 "robot_file": doc["robot_file"], "float": doc["float"], "data_sha256": doc["data_sha256"]}
         traj = run_closed_loop(loaded.solver, loaded.problem, loaded.config.robot, scen,
                                cross_check=not args.no_osqp, seconds=args.seconds)
     m = metrics(traj, loaded.problem)
-    doc = loaded.extra["document"]
-    m["solver"] = {"folder": None if loaded.scratch is not None else str(loaded.folder),
-                   "robot_file": doc["robot_file"], "float": doc["float"], "data_sha256": doc["data_sha256"]}
+    m["solver"] = flown
     write_json(args.json, m)
     print(_summary_line(m))
     return 0

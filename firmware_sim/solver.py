@@ -28,7 +28,7 @@ class LoadedSolver:
     settings: dict                  # the solver settings recorded at generation
     folder: Path                    # the generated folder
     scratch: Path | None = None     # set when obtain() generated into a scratch folder
-    extra: dict = field(default_factory=dict)
+    extra: dict = field(default_factory=dict)   # "document": the parsed <prefix>_problem.json
 
     def close(self) -> None:
         """Remove the scratch folder, if this solver was generated into one."""

@@ -108,6 +108,13 @@ def test_simulate_flies_the_folder_without_generating(generated, tmp_path, capsy
     assert m["status_counts"] == {"solved": 200} and m["input_bound_violation"] == 0.0
 
 
+def test_simulate_without_solver_generates_and_says_so(tmp_path, capsys):
+    out = tmp_path / "F.json"
+    assert main(["simulate", "--horizon", "8", "--seconds", "0.3", "--no-osqp", "--json", str(out)]) == 0
+    assert "solver: generated for this run into a scratch folder (prefix mpc, double, H=8" in capsys.readouterr().out
+    assert json.loads(out.read_text())["solver"]["folder"] is None
+
+
 def test_simulate_refuses_a_changed_folder_in_one_line(generated, tmp_path, capsys):
     import shutil
     folder = tmp_path / "solver"
