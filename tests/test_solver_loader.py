@@ -146,6 +146,27 @@ def test_pil_explains_a_double_folder_on_a_single_precision_fpu(generated, tmp_p
     assert err.count("\n") == 1 and "double solver" in err and "single precision" in err and "--float float" in err
 
 
+def test_pil_flies_a_host_float_folder_on_the_m4f(generated_float, tmp_path, capsys, monkeypatch):
+    """The host folder's own C, cross-built with the board's compiler and flags, on QEMU: the same
+    commands bit for bit as that folder compiled on the host, and within the PIL tolerance of the
+    float64 twin."""
+    import codegen.render
+    real = codegen.render.generate
+
+    def only_the_twin(config, out_dir, options=codegen.render.GenerateOptions()):
+        assert options.float_type == "double" and options.target == "host"     # the flown folder is not regenerated
+        return real(config, out_dir, options)
+
+    monkeypatch.setattr(codegen.render, "generate", only_the_twin)
+    out = tmp_path / "pil.json"
+    assert main(["pil", "--solver", str(generated_float.out_dir), "--samples", "4", "--json", str(out)]) == 0
+    assert f"pil: flying {generated_float.out_dir} on cortex-m4f" in capsys.readouterr().out
+    report = json.loads(out.read_text())
+    assert report["passed"] and report["float"] == "float" and report["target"] == "cortex-m4f"
+    assert report["solver"]["folder"] == str(generated_float.out_dir)
+    assert report["same_precision"]["identical_commands"] and report["status_mismatches"] == 0
+
+
 def test_committed_folder_is_described_by_its_problem_file(config):
     if not (COMMITTED / "mpc_problem.json").exists():
         pytest.skip("generated_c/pruning_robot has no mpc_problem.json yet: the integrator regenerates it "
