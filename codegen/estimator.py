@@ -1,0 +1,302 @@
+"""Offset-free, delay-aware MPC (issue 11): disturbance model, observer gains, targets — numpy.
+
+Pure numpy/scipy, no I/O.  The generator computes everything here offline; the generated
+``<prefix>_step`` and its numpy twin (:class:`OffsetFreeTwin`) run the online part.
+
+Disturbance model.  The rotors act on the attitude only through their torque, B = E·T with
+E = [0; J⁻¹] (torque → Euler acceleration at hover) and T the 3×6 rotor torque map of eq (6).
+A constant external torque d (N·m, body axes) enters the same way:
+
+    x⁺ = A x + B u + E_d d,    d⁺ = d,          E_d = ZOH of E over Ts (so B = E_d T exactly)
+
+Observer.  The augmented state z = [x; d] is estimated from the measured attitude and rates
+(y = x + noise) by a steady-state Kalman filter in "current" form: with the a-priori covariance P
+of the DARE,  L = P Cᵀ (C P Cᵀ + V)⁻¹,  ẑ = ẑ⁻ + L (y − C ẑ⁻),  ẑ⁻_next = A_a ẑ + B_a u_applied.
+The observer is driven by the command actually applied (clamped to the rotor box), so saturation
+cannot wind the estimate up; |d̂| is also kept inside the box ``d_limit`` (a few times the
+rotors' own authority), so a corrupted measurement cannot push it to infinity.
+
+Delay.  A measurement taken ``delay`` steps ago updates the estimate of that past time; the state
+the QP starts from is that estimate predicted forward over the delay with the commands already
+sent (a static buffer of ``delay`` commands).
+
+Targets and feedforward.  For a reference r_1 … r_H, stage k needs the torque
+τ_k = argmin ‖E_d τ − (r_{k+1} − A r_k)‖_M (the model's one-step mismatch in the cost's own
+metric), and the rotors must supply τ_k − d̂.  The input target is the least-N-norm rotor force
+deviation giving that torque (exact zero steady-state error when it lies inside the rotor box),
+otherwise the closest achievable torque within the box (a 6-variable bounded least squares).
+The QP then penalises ‖u_k − u_target,k‖_N instead of ‖u_k‖_N, and its free response includes
+the estimated disturbance.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+from scipy.linalg import expm
+
+from .condense import CondensedQP, MpcProblem
+
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    """The robot file's [estimator] section (SI units: rad, rad/s, N m)."""
+    enabled: bool = False             # disturbance observer + offset-free target
+    feedforward: bool = False         # penalise the deviation from the reference's own inputs
+    delay_steps: int = 0              # nominal measurement delay of the flight computer, steps
+    angle_noise_std: float = 1.745e-3  # measurement noise on the angles, rad (0.1 deg)
+    rate_noise_std: float = 8.727e-3   # measurement noise on the rates, rad/s (0.5 deg/s)
+    state_process_std: float = 1e-2    # model error per step on each state, (rad, rad/s)
+    disturbance_accel_std: float = 0.1  # random walk of the disturbance per step, as the angular
+                                        # acceleration it causes (rad/s^2): the same on every axis
+
+
+@dataclass(frozen=True)
+class OffsetFreeData:
+    """Everything the online part needs, computed offline (float64)."""
+    A: np.ndarray          # nx×nx   discrete dynamics
+    B: np.ndarray          # nx×nu
+    Ed: np.ndarray         # nx×nd   discrete disturbance input (ZOH of E)
+    T: np.ndarray          # nd×nu   rotor torque map (eq 6): B = Ed·T
+    Aa: np.ndarray         # (nx+nd)²  augmented dynamics
+    Ba: np.ndarray         # (nx+nd)×nu
+    L: np.ndarray          # (nx+nd)×nx  steady-state Kalman gain (current form)
+    torque_ls: np.ndarray  # nd×nx   τ = torque_ls (r_{k+1} − A r_k): weighted least squares
+    min_norm: np.ndarray   # nu×nd   least-N-norm u with T u = τ
+    torque_weight: np.ndarray  # nd×nd  metric of the closest achievable torque (Ed' M Ed)
+    d_limit: np.ndarray    # nd      box on the estimate, N m
+    delay: int
+    feedforward: bool
+    u_min: np.ndarray      # rotor box (deviation from trim)
+    u_max: np.ndarray
+
+    @property
+    def nx(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def nd(self) -> int:
+        return self.Ed.shape[1]
+
+
+def disturbance_input(A_cont: np.ndarray, E_cont: np.ndarray, ts: float) -> np.ndarray:
+    """ZOH discretisation of a constant input through E (the same exponential as B's)."""
+    nx, nd = E_cont.shape
+    aug = np.zeros((nx + nd, nx + nd))
+    aug[:nx, :nx] = A_cont
+    aug[:nx, nx:] = E_cont
+    return expm(aug * ts)[:nx, nx:]
+
+
+def kalman_gain(Aa: np.ndarray, Ca: np.ndarray, W: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Steady-state Kalman filter (current form): (L, P) with P the a-priori covariance from the
+    DARE  P = Aa P Aaᵀ − Aa P Caᵀ (Ca P Caᵀ + V)⁻¹ Ca P Aaᵀ + W  and  L = P Caᵀ (Ca P Caᵀ + V)⁻¹."""
+    P = scipy.linalg.solve_discrete_are(Aa.T, Ca.T, W, V)
+    P = 0.5 * (P + P.T)
+    S = Ca @ P @ Ca.T + V
+    L = np.linalg.solve(S, Ca @ P).T        # P Caᵀ S⁻¹ (S symmetric)
+    return L, P
+
+
+def offset_free_data(prob: MpcProblem, A_cont: np.ndarray, E_cont: np.ndarray, torque_map: np.ndarray,
+                     inertia: np.ndarray, settings: EstimatorSettings) -> OffsetFreeData:
+    """The observer gain, the target maps and the estimate's box for ``prob``.
+
+    The disturbance's random walk is stated as the angular acceleration it causes, the same on
+    every axis (σ_d,i = σ_a·J_i): measured on the default robot, a walk scaled by each axis's torque
+    authority instead makes the light roll axis (Jx = 0.46) estimate so fast that one step of
+    unmodelled measurement delay destabilises it, while the acceleration scaling keeps roll, pitch
+    and yaw robust to a delay 0 ↔ 1 mismatch (see tests/test_estimator.py)."""
+    nx, nu = prob.nx, prob.nu
+    Ed = disturbance_input(A_cont, E_cont, prob.ts)
+    nd = Ed.shape[1]
+    Aa = np.block([[prob.A, Ed], [np.zeros((nd, nx)), np.eye(nd)]])
+    Ba = np.vstack([prob.B, np.zeros((nd, nu))])
+    Ca = np.hstack([np.eye(nx), np.zeros((nx, nd))])
+    n_ang = nx // 2
+    V = np.diag([settings.angle_noise_std ** 2] * n_ang + [settings.rate_noise_std ** 2] * (nx - n_ang))
+    # the rotors' own authority per axis: the largest torque the rotor box can give about it
+    authority = np.abs(torque_map) @ np.maximum(np.abs(prob.u_min), np.abs(prob.u_max))
+    d_std = settings.disturbance_accel_std * np.asarray(inertia, dtype=float)
+    W = np.diag(np.concatenate([np.full(nx, settings.state_process_std ** 2), d_std ** 2]))
+    L, _ = kalman_gain(Aa, Ca, W, V)
+    Mw = prob.Q
+    torque_weight = Ed.T @ Mw @ Ed
+    torque_ls = np.linalg.solve(torque_weight, Ed.T @ Mw)
+    Ninv = np.linalg.inv(prob.R)
+    min_norm = Ninv @ torque_map.T @ np.linalg.inv(torque_map @ Ninv @ torque_map.T)
+    # the estimate's box: 4x the authority (a larger disturbance cannot be held anyway, and the
+    # estimate stays finite whatever it is fed)
+    return OffsetFreeData(A=prob.A, B=prob.B, Ed=Ed, T=np.asarray(torque_map, dtype=float), Aa=Aa, Ba=Ba, L=L,
+                          torque_ls=torque_ls, min_norm=min_norm, torque_weight=torque_weight,
+                          d_limit=4.0 * authority, delay=int(settings.delay_steps),
+                          feedforward=bool(settings.feedforward), u_min=prob.u_min, u_max=prob.u_max)
+
+
+def box_least_squares(Hm: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                      max_iter: int = 50) -> np.ndarray:
+    """min ½uᵀHu + gᵀu s.t. lo ≤ u ≤ hi for a small positive definite H: a primal active-set
+    method (exact at termination, at most ``max_iter`` working-set changes; the C runs the same
+    bounded loop).  Always returns a point inside the box."""
+    n = len(g)
+    u = np.clip(np.zeros(n), lo, hi)
+    fixed = np.zeros(n, dtype=bool)           # working set: variables held at a bound
+    for _ in range(max_iter):
+        free = ~fixed
+        target = u.copy()
+        if free.any():
+            rhs = -(g[free] + Hm[np.ix_(free, fixed)] @ u[fixed])
+            target[free] = np.linalg.solve(Hm[np.ix_(free, free)], rhs)
+        step = target - u
+        # longest feasible step towards the working set's optimum
+        alpha, block = 1.0, -1
+        for i in np.flatnonzero(free):
+            if step[i] > 0 and u[i] + step[i] > hi[i]:
+                a = (hi[i] - u[i]) / step[i]
+            elif step[i] < 0 and u[i] + step[i] < lo[i]:
+                a = (lo[i] - u[i]) / step[i]
+            else:
+                continue
+            if a < alpha:
+                alpha, block = a, i
+        u = np.clip(u + alpha * step, lo, hi)
+        if block >= 0:
+            fixed[block] = True
+            continue
+        grad = Hm @ u + g
+        # a bound variable may leave when its multiplier has the wrong sign
+        wrong = [(grad[i] if u[i] <= lo[i] else -grad[i]) for i in np.flatnonzero(fixed)]
+        idx = np.flatnonzero(fixed)
+        if not len(idx) or min(wrong) >= -1e-12 * (1.0 + np.abs(grad).max()):
+            return u
+        fixed[idx[int(np.argmin(wrong))]] = False
+    return u
+
+
+def input_target(data: OffsetFreeData, tau: np.ndarray, reg: float = 1e-9) -> np.ndarray:
+    """Rotor force deviation for the rotor torque τ: least N-norm exact solution when it lies in
+    the box, else the closest achievable torque (in the ``torque_weight`` metric) within the box,
+    a tiny N-regularisation making it unique."""
+    u = data.min_norm @ tau
+    if np.all(u >= data.u_min) and np.all(u <= data.u_max):
+        return u
+    Wt = data.torque_weight
+    Hm = data.T.T @ Wt @ data.T
+    Hm = Hm + reg * np.trace(Hm) / len(Hm) * np.eye(len(Hm))
+    return box_least_squares(Hm, -data.T.T @ Wt @ tau, data.u_min, data.u_max)
+
+
+def stage_torques(data: OffsetFreeData, ref_dev: np.ndarray) -> np.ndarray:
+    """τ_k the reference itself needs, k = 0 … H−1 (H×nd); τ_0 repeats τ_1 (r_0 is not given)."""
+    ref_dev = np.asarray(ref_dev, dtype=float)
+    H = ref_dev.shape[0]
+    tau = np.zeros((H, data.nd))
+    for k in range(1, H):
+        tau[k] = data.torque_ls @ (ref_dev[k] - data.A @ ref_dev[k - 1])
+    tau[0] = tau[1] if H > 1 else 0.0
+    return tau
+
+
+def input_targets(data: OffsetFreeData, ref_dev: np.ndarray, d_hat: np.ndarray) -> np.ndarray:
+    """The rotor force deviations the QP's input weight is centred on (H×nu): the reference's
+    own inputs with feedforward, else the steady state that cancels d̂ (both within the box)."""
+    H = np.asarray(ref_dev).shape[0]
+    if data.feedforward:
+        tau = stage_torques(data, ref_dev) - d_hat
+    else:
+        tau = np.tile(-np.asarray(d_hat, dtype=float), (H, 1))
+    return np.array([input_target(data, t) for t in tau])
+
+
+def disturbance_free_response(qp: CondensedQP, Ed: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Stacked x_1 … x_H driven by the constant disturbance alone (x0 = 0, U = 0)."""
+    prob = qp.prob
+    c = Ed @ d
+    out, x = [], np.zeros(prob.nx)
+    for _ in range(prob.horizon):
+        x = prob.A @ x + c
+        out.append(x)
+    return np.concatenate(out)
+
+
+def offset_free_vectors(qp: CondensedQP, x0: np.ndarray, ref: np.ndarray, u_target: np.ndarray,
+                        d_free: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """q, l, u of the QP with the disturbance's free response ``d_free`` (stacked, see
+    :func:`disturbance_free_response`) and the input targets (H×nu), all deviations.  With
+    d_free = 0 and u_target = 0 this is exactly :meth:`CondensedQP.vectors`."""
+    prob = qp.prob
+    H = prob.horizon
+    free = qp.Phi @ x0 + d_free
+    Rbar_ut = np.concatenate([prob.R @ ut for ut in np.asarray(u_target).reshape(H, prob.nu)])
+    q = 2.0 * qp.Gamma.T @ (qp.Qbar @ (free - np.asarray(ref).reshape(-1))) - 2.0 * Rbar_ut
+    l = np.concatenate([np.tile(prob.u_min, H), np.tile(prob.x_min, H) - free])
+    u = np.concatenate([np.tile(prob.u_max, H), np.tile(prob.x_max, H) - free])
+    return q, l, u
+
+
+class OffsetFreeTwin:
+    """The online part of ``<prefix>_step`` in numpy: estimator update, delay compensation,
+    targets, then the QP through ``solve_qp(x0_dev, ref_dev, u_target, d_free) -> U (H×nu)``.
+    Works in deviations from the trim; ``step`` takes and returns absolute values."""
+
+    def __init__(self, data: OffsetFreeData, qp: CondensedQP, solve_qp):
+        self.data, self.qp, self.solve_qp = data, qp, solve_qp
+        self.reset()
+
+    def reset(self) -> None:
+        nx, nd, nu = self.data.nx, self.data.nd, self.data.B.shape[1]
+        self.z_prior = np.zeros(nx + nd)          # ẑ⁻ of the time the next measurement was taken
+        self.started = False
+        self.sent = np.zeros((self.data.delay, nu))   # commands of the last `delay` steps, oldest first
+        self.last_u = np.zeros(nu)                # command applied at the measurement's time
+
+    @property
+    def disturbance(self) -> np.ndarray:
+        return self.z_prior[self.data.nx:].copy()
+
+    def estimate(self, y_dev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(x̂ now, d̂): correct the estimate of the measurement's time, predict it over the delay."""
+        d = self.data
+        nx = d.nx
+        if not self.started:
+            self.z_prior = np.concatenate([y_dev, np.zeros(d.nd)])
+            self.started = True
+        z = self.z_prior + d.L @ (y_dev - self.z_prior[:nx])
+        z[nx:] = np.clip(z[nx:], -d.d_limit, d.d_limit)
+        self.z_post = z
+        x = z[:nx].copy()
+        for u in self.sent:                       # over the delay, with the commands already sent
+            x = d.A @ x + d.B @ u + d.Ed @ z[nx:]
+        return x, z[nx:].copy()
+
+    def commit(self, u_dev: np.ndarray) -> None:
+        """Record the command sent now; advance the estimate of the measurement's time by one step."""
+        d = self.data
+        applied_then = self.sent[0] if d.delay else u_dev
+        self.z_prior = d.Aa @ self.z_post + d.Ba @ applied_then
+        if d.delay:
+            self.sent = np.vstack([self.sent[1:], u_dev])
+
+    def step(self, y_abs: np.ndarray, ref_abs: np.ndarray) -> np.ndarray:
+        prob = self.qp.prob
+        x_hat, d_hat = self.estimate(np.asarray(y_abs, dtype=float) - prob.x_trim)
+        ref_dev = np.asarray(ref_abs, dtype=float).reshape(prob.horizon, prob.nx) - prob.x_trim
+        u_target = input_targets(self.data, ref_dev, d_hat)
+        d_free = disturbance_free_response(self.qp, self.data.Ed, d_hat)
+        U = self.solve_qp(x_hat, ref_dev, u_target, d_free)
+        u = np.clip(U[0], prob.u_min, prob.u_max)
+        self.commit(u)
+        return u + prob.u_trim
+
+
+def robot_offset_free_data(config, prob: MpcProblem, settings: EstimatorSettings) -> OffsetFreeData:
+    """:func:`offset_free_data` for the robot of ``config``: the torque disturbance enters like the
+    rotors' torque, E = [0; J⁻¹] (B = E·T at hover)."""
+    from .model import linearise_hover, rotor_torque_map  # noqa: PLC0415
+    p = config.robot
+    lin = linearise_hover(p)
+    J = np.asarray(p.inertia, dtype=float)
+    E = np.zeros((prob.nx, 3))
+    E[3:, :] = np.diag(1.0 / J)
+    return offset_free_data(prob, lin.A, E, rotor_torque_map(p), J, settings)

@@ -1,0 +1,162 @@
+"""Offset-free groundwork (issue 11): disturbance model, Kalman gain, targets, QP vectors.
+
+Oracles: a Riccati difference iteration for the DARE gain, scipy's lsq_linear for the bounded
+least squares, the sparse (states as variables) MPC with the disturbance in its dynamics solved by
+OSQP for the condensed vectors, and the linear plant itself for offset-freeness and delay."""
+from __future__ import annotations
+
+import numpy as np
+import osqp
+import pytest
+import scipy.sparse as sp
+from scipy.optimize import lsq_linear
+
+from codegen.condense import condense, problem_from_config
+from codegen.estimator import (EstimatorSettings, OffsetFreeTwin, box_least_squares, disturbance_free_response,
+                               input_target, input_targets, kalman_gain, offset_free_vectors,
+                               robot_offset_free_data)
+from codegen.osqp_quiet import quiet_stdout
+from codegen.robot import load_robot
+
+
+@pytest.fixture(scope="module")
+def setup():
+    config = load_robot(None)
+    prob = problem_from_config(config)
+    qp = condense(prob)
+    data = robot_offset_free_data(config, prob, EstimatorSettings(enabled=True, feedforward=True))
+    return config, prob, qp, data
+
+
+def test_rotor_inputs_enter_exactly_like_a_torque_disturbance(setup):
+    _, prob, _, data = setup
+    assert np.abs(data.Ed @ data.T - prob.B).max() <= 1e-12 * np.abs(prob.B).max()
+
+
+def test_kalman_gain_matches_the_riccati_difference_iteration(setup):
+    _, _, _, data = setup
+    rng = np.random.default_rng(4)
+    n, m = data.Aa.shape[0], data.nx
+    Ca = np.hstack([np.eye(m), np.zeros((m, n - m))])
+    W = np.diag(rng.uniform(1e-4, 1e-2, n))
+    V = np.diag(rng.uniform(1e-4, 1e-2, m))
+    L, P = kalman_gain(data.Aa, Ca, W, V)
+    Pi = np.eye(n)
+    for _ in range(200000):               # the a-priori covariance recursion, to its fixed point
+        S = Ca @ Pi @ Ca.T + V
+        Pn = data.Aa @ (Pi - Pi @ Ca.T @ np.linalg.solve(S, Ca @ Pi)) @ data.Aa.T + W
+        if np.abs(Pn - Pi).max() <= 1e-15 * np.abs(Pi).max():
+            Pi = Pn
+            break
+        Pi = Pn
+    L_iter = Pi @ Ca.T @ np.linalg.inv(Ca @ Pi @ Ca.T + V)
+    assert np.abs(P - Pi).max() <= 1e-8 * np.abs(Pi).max()
+    assert np.abs(L - L_iter).max() <= 1e-8 * np.abs(L_iter).max()
+    # the a-priori error evolves with Aa (I − L Ca): strictly stable
+    assert max(abs(np.linalg.eigvals(data.Aa @ (np.eye(n) - L @ Ca)))) < 1.0 - 1e-6
+
+
+def test_box_least_squares_matches_lsq_linear():
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        n = 6
+        A = rng.standard_normal((n + 3, n)) * rng.uniform(0.01, 10, n)
+        b = rng.standard_normal(n + 3) * 30
+        lo, hi = -rng.uniform(0, 40, n), rng.uniform(0, 40, n)
+        ref = lsq_linear(A, b, bounds=(lo, hi), method="bvls", tol=1e-14).x
+        u = box_least_squares(A.T @ A, -A.T @ b, lo, hi)
+        assert np.all(u >= lo) and np.all(u <= hi)
+        assert np.abs(u - ref).max() <= 1e-7 * (1 + np.abs(ref).max())
+
+
+def test_input_target_exact_inside_the_authority_closest_outside(setup):
+    _, prob, _, data = setup
+    tau = np.array([3.0, -10.0, 0.8])                  # inside: the least-N-norm exact solution
+    u = input_target(data, tau)
+    assert np.abs(data.T @ u - tau).max() <= 1e-10
+    Ninv = np.linalg.inv(prob.R)
+    assert np.abs(u - Ninv @ data.T.T @ np.linalg.solve(data.T @ Ninv @ data.T.T, tau)).max() <= 1e-10
+    big = np.array([0.0, 0.0, 40.0])                    # 25x the yaw authority
+    u = input_target(data, big)
+    assert np.all(np.isfinite(u)) and np.all(u >= prob.u_min - 1e-12) and np.all(u <= prob.u_max + 1e-12)
+    # closest achievable: lsq_linear on the same metric as the oracle
+    Rw = np.linalg.cholesky(data.torque_weight).T
+    ref = lsq_linear(Rw @ data.T, Rw @ big, bounds=(prob.u_min, prob.u_max), method="bvls", tol=1e-14).x
+    assert abs((Rw @ (data.T @ u - big)) @ (Rw @ (data.T @ u - big))
+               - (Rw @ (data.T @ ref - big)) @ (Rw @ (data.T @ ref - big))) <= 1e-6 * (Rw @ big) @ (Rw @ big)
+
+
+def _sparse_solution(prob, x0, ref, u_target, d, Ed):
+    """The MPC with states as variables and x⁺ = Ax + Bu + Ed d as equalities, by OSQP."""
+    nx, nu, H = prob.nx, prob.nu, prob.horizon
+    Qs = [prob.Q] * (H - 1) + [prob.QN]
+    P = sp.block_diag([2 * prob.R] * H + [2 * q for q in Qs], format="csc")
+    q = np.concatenate([-2 * prob.R @ ut for ut in u_target] + [-2 * Qs[k] @ ref[k] for k in range(H)])
+    Bu = sp.kron(sp.eye(H), prob.B)
+    Ax = sp.eye(nx * H) - sp.kron(sp.eye(H, k=-1), prob.A)
+    beq = np.concatenate([prob.A @ x0 + Ed @ d] + [Ed @ d] * (H - 1))
+    A = sp.vstack([sp.hstack([-Bu, Ax]), sp.eye(nu * H + nx * H)], format="csc")
+    lo = np.concatenate([beq, np.tile(prob.u_min, H), np.tile(prob.x_min, H)])
+    hi = np.concatenate([beq, np.tile(prob.u_max, H), np.tile(prob.x_max, H)])
+    s = osqp.OSQP()
+    with quiet_stdout():
+        s.setup(P, q, A, lo, hi, eps_abs=1e-11, eps_rel=1e-11, polishing=True, max_iter=400000, verbose=False)
+        res = s.solve()
+    return res.x[:nu * H].reshape(H, nu)
+
+
+def test_offset_free_vectors_match_the_sparse_formulation(setup):
+    _, prob, qp, data = setup
+    rng = np.random.default_rng(11)
+    for _ in range(3):
+        x0 = rng.uniform(0.3, 0.6) * prob.x_max * rng.uniform(-1, 1, prob.nx)
+        ref = np.tile(0.2 * prob.x_max * rng.uniform(-1, 1, prob.nx), (prob.horizon, 1))
+        d = rng.uniform(-1, 1, 3) * np.array([5.0, 20.0, 0.5])
+        ut = input_targets(data, ref, d)
+        q, l, u = offset_free_vectors(qp, x0, ref, ut, disturbance_free_response(qp, data.Ed, d))
+        s = osqp.OSQP()
+        with quiet_stdout():
+            s.setup(sp.csc_matrix(np.triu(qp.P)), q, sp.csc_matrix(qp.C), l, u, eps_abs=1e-11, eps_rel=1e-11,
+                    polishing=True, max_iter=400000, verbose=False)
+            U = s.solve().x.reshape(prob.horizon, prob.nu)
+        assert np.abs(U - _sparse_solution(prob, x0, ref, ut, d, data.Ed)).max() <= 1e-5
+
+
+def _unconstrained(qp):
+    Pinv = np.linalg.inv(qp.P)
+
+    def solve(x0, ref, ut, dfree):
+        q, _, _ = offset_free_vectors(qp, x0, ref, ut, dfree)
+        return (-Pinv @ q).reshape(qp.prob.horizon, qp.prob.nu)
+    return solve
+
+
+@pytest.mark.parametrize("delay", [0, 1, 2])
+def test_constant_disturbance_leaves_no_steady_state_error_on_the_linear_plant(setup, delay):
+    """The linear model as plant, measured `delay` steps late (= the nominal delay), a constant
+    torque within the rotors' authority: the attitude converges to the reference and d̂ to d."""
+    config, prob, qp, _ = setup
+    data = robot_offset_free_data(config, prob, EstimatorSettings(enabled=True, feedforward=True, delay_steps=delay))
+    twin = OffsetFreeTwin(data, qp, _unconstrained(qp))
+    d_true = np.array([2.0, -12.0, 0.4])
+    ref = np.tile(np.deg2rad([2.0, -3.0, 1.0, 0, 0, 0]), (prob.horizon, 1))
+    x = np.zeros(prob.nx)
+    history = []
+    for _ in range(3000):                # 30 s: the yaw axis (1.5 N m of authority) is the slow one
+        history.append(x.copy())
+        u = twin.step(history[max(0, len(history) - 1 - delay)], ref) - prob.u_trim
+        x = prob.A @ x + prob.B @ u + data.Ed @ d_true
+    assert np.abs(x - ref[0]).max() <= 1e-7
+    assert np.abs(twin.disturbance - d_true).max() <= 1e-5 * np.abs(d_true).max()
+
+
+def test_disturbance_beyond_the_authority_stays_finite_and_in_bounds(setup):
+    config, prob, qp, data = setup
+    twin = OffsetFreeTwin(data, qp, _unconstrained(qp))
+    x = np.zeros(prob.nx)
+    ref = np.zeros((prob.horizon, prob.nx))
+    for _ in range(300):
+        u = twin.step(x, ref) - prob.u_trim
+        assert np.all(np.isfinite(u)) and np.all(u >= prob.u_min - 1e-12) and np.all(u <= prob.u_max + 1e-12)
+        x = np.clip(prob.A @ x + prob.B @ u + data.Ed @ np.array([0.0, 0.0, 30.0]), -3.0, 3.0)
+    assert np.all(np.abs(twin.disturbance) <= data.d_limit)
