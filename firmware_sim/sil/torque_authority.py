@@ -85,3 +85,65 @@ def lateral_saw_limit(robot: RobotParams, saw_position: tuple[float, float, floa
         "arm_x_m": r_x,
         "max_lateral_force_n": held.torque / abs(r_x),
     }
+
+
+@dataclass(frozen=True)
+class AuthorityPolytope:
+    """The body torques the rotors can give while holding hover, as {τ : normals·τ ≤ offsets}.
+
+    The rotor forces live in a box cut by two equalities (the lift rotors carry m g, the boosters
+    cancel): a 4-dimensional polytope whose vertices have at least four forces at a bound.  They
+    are enumerated once per robot and mapped through eq (6); the convex hull of their images is
+    this polytope (precomputed, so a campaign tests thousands of steps with one matrix product)."""
+    normals: np.ndarray      # F×3, unit outward normals
+    offsets: np.ndarray      # F
+    vertices: np.ndarray     # V×3 torque vertices, N m
+
+    def excess(self, torques: np.ndarray) -> np.ndarray:
+        """How far each torque (…×3) lies outside the polytope, N m (≤ 0 inside)."""
+        t = np.asarray(torques, dtype=float)
+        return (t @ self.normals.T - self.offsets).max(axis=-1)
+
+
+def authority_polytope(robot: RobotParams, thrust_scale: np.ndarray | None = None) -> AuthorityPolytope:
+    """:class:`AuthorityPolytope` of ``robot``; ``thrust_scale`` (6) scales each rotor's force
+    (a plant whose thrust coefficients differ from the model's: the torque map's columns scale)."""
+    from itertools import combinations, product  # noqa: PLC0415
+
+    from scipy.spatial import ConvexHull  # noqa: PLC0415
+    T = rotor_torque_map(robot) * (np.ones(6) if thrust_scale is None else np.asarray(thrust_scale, dtype=float))
+    lo, hi = rotor_bounds(robot)
+    Aeq = np.array([[1.0, 1.0, 1.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 1.0, 1.0]])
+    beq = np.array([robot.mass * robot.gravity, 0.0])
+    points = []
+    for fixed in combinations(range(6), 4):
+        free = [i for i in range(6) if i not in fixed]
+        M = Aeq[:, free]
+        if abs(np.linalg.det(M)) < 1e-12:
+            continue
+        for corner in product(*[(lo[i], hi[i]) for i in fixed]):
+            f = np.zeros(6)
+            f[list(fixed)] = corner
+            f[free] = np.linalg.solve(M, beq - Aeq[:, list(fixed)] @ np.asarray(corner))
+            if np.all(f >= lo - 1e-9) and np.all(f <= hi + 1e-9):
+                points.append(T @ f)
+    if not points:
+        raise ValueError("the rotors cannot hover within their bounds")
+    pts = np.unique(np.round(np.array(points), 12), axis=0)
+    hull = ConvexHull(pts)
+    normals, offsets = hull.equations[:, :3], -hull.equations[:, 3]
+    return AuthorityPolytope(normals=normals, offsets=offsets, vertices=pts[hull.vertices])
+
+
+def needed_torque(inertia: np.ndarray, omega: np.ndarray, omega_dot: np.ndarray,
+                  external_torque: np.ndarray) -> np.ndarray:
+    """The rotor torque a motion needs, J ω̇ + ω × Jω − τ_ext (eq 3 solved for τ), row-wise."""
+    J = np.asarray(inertia, dtype=float)
+    w = np.atleast_2d(omega)
+    return J * np.atleast_2d(omega_dot) + np.cross(w, J * w) - np.atleast_2d(external_torque)
+
+
+def time_beyond_authority(polytope: AuthorityPolytope, torques: np.ndarray, ts: float,
+                          margin: float = 1e-9) -> float:
+    """Cumulative time (s) the needed torques (steps×3, one per control step) lie outside."""
+    return float(np.count_nonzero(polytope.excess(torques) > margin) * ts)
