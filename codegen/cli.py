@@ -21,7 +21,7 @@ EXTERNAL_COMMANDS = {
     "check": ("firmware_sim.commands", "compare the generated C with OSQP on random states"),
     "report": ("firmware_sim.report.run", "reproduce the paper's experiments: figures, report.json, report.md"),
     "pil": ("firmware_sim.pil.runner", "cross-compile and run the solver on an emulated Cortex-M (QEMU)"),
-    "bench": ("firmware_sim.bench.run", "benchmark the generated solver against OSQP, OSQP codegen and DAQP"),
+    "bench": ("firmware_sim.bench.command", "benchmark the generated solver against OSQP, OSQP codegen and DAQP"),
     "campaign": ("firmware_sim.campaign.run", "Monte Carlo robustness campaign on Dask"),
 }
 

@@ -1,9 +1,11 @@
-/* adapter_generated.c: the mpcgen solver (prefix "mpc", float or double) in bench_main.c.
+/* adapter_generated.c: an mpcgen solver (float or double) in bench_main.c.  The names are
+ * spelled for the prefix "mpc"; bench_solver_names.h (written by firmware_sim/bench/harness.py)
+ * includes the folder's <prefix>_solver.h and maps them onto its prefix.
  * Input per step: x0 (NX) then r_1..r_H (NXH), absolute; answer: mpc_input_sequence(),
  * absolute (N).  Conversion to mpc_float happens in bench_adapter_load, outside the timing.
  */
 #include "bench_adapter.h"
-#include "mpc_solver.h"
+#include "bench_solver_names.h"
 
 static mpc_float x0_buf[MPC_NX];    /* measured state of the loaded step */
 static mpc_float ref_buf[MPC_NXH];  /* reference r_1..r_H of the loaded step */

@@ -1,4 +1,4 @@
-/* bench_adapter.h: what the benchmark main needs from one solver (firmware_sim/bench.py).
+/* bench_adapter.h: what the benchmark main needs from one solver (firmware_sim/bench/harness.py).
  *
  * One adapter per solver family is linked with bench_main.c: adapter_generated.c (the mpcgen
  * solver, float or double) and adapter_osqp.c (OSQP's own generated C).  Only

@@ -1,4 +1,4 @@
-/* bench_main.c: time one solver over a recorded sequence of QPs, in C (firmware_sim/bench.py).
+/* bench_main.c: time one solver over a recorded sequence of QPs, in C (firmware_sim/bench/harness.py).
  *
  *   bench INPUT OUTPUT PASSES [cold]
  *
