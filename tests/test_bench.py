@@ -1,15 +1,21 @@
 """`mpcgen bench` smoke test: the whole harness on a short H = 10 sequence (no timing assertions).
 
 It checks that every solver runs in its harness, that every answer is within 1e-2 N of the exact
-optimum, that the C harness returns what the generated solver computes, and that BENCHMARKS.md
+optimum, that the C harness returns what the generated solver computes (any prefix), that OSQP's
+generated C runs with the ρ its sweep chose and does the iterations the sweep measured, that
+--solver benchmarks a folder's own horizon without generating variants, and that BENCHMARKS.md
 carries the numbers of the JSON written by the same run."""
 import json
+from importlib import metadata
 
 import numpy as np
 import pytest
 
 from codegen.cli import main
-from firmware_sim.bench import run as bench
+from codegen.render import GenerateOptions, generate
+from firmware_sim import solver as solver_api
+from firmware_sim.bench import harness, markdown, sequence, spec
+from firmware_sim.bench.adapters.generated import generated_inputs
 
 STEPS = 40          # the paper's loop has its constrained steps at the start: ADMM runs too
 
@@ -26,14 +32,14 @@ def bench_run(tmp_path_factory):
 def test_every_solver_runs_and_is_exact_enough(bench_run):
     _, report = bench_run
     h = report["horizons"]["10"]
-    assert set(h["solvers"]) == set(bench.SOLVER_NAMES)
+    assert set(h["solvers"]) == set(spec.SOLVER_NAMES)
     assert h["active_steps"], "the sequence should contain constrained steps"
     for name, s in h["solvers"].items():
         for key in ("median_us", "p99_us", "max_us", "max_error", "within_tol"):
             assert np.isfinite(s[key]), (name, key)
         assert 0 < s["median_us"] <= s["p99_us"] <= s["max_us"], name
         assert set(s["iterations"]) == {"median", "p99", "max"}
-        assert s["within_tol"] == 1.0 and s["max_error"] <= bench.TOLERANCE, name
+        assert s["within_tol"] == 1.0 and s["max_error"] <= spec.TOLERANCE, name
         assert s["solved_fraction"] == 1.0, name
     gen = h["solvers"]["generated_f64"]
     assert gen["max_error"] < 1e-3                       # eps 1e-7: far inside the tolerance
@@ -45,31 +51,120 @@ def test_every_solver_runs_and_is_exact_enough(bench_run):
     assert report["machine"]["compiler"] and report["machine"]["cpu"]
 
 
+def test_osqp_codegen_runs_the_swept_rho(bench_run):
+    """The chosen ρ has the fewest iterations of every grid value that ran the whole sequence
+    within the tolerance, no stopped value could have beaten it, and the generated C did exactly
+    the iterations the sweep counted for it (so it really runs with that ρ, adaptive ρ off)."""
+    _, report = bench_run
+    osqp = report["horizons"]["10"]["solvers"]["osqp_codegen"]
+    sweep = osqp["osqp"]["rho_sweep"]
+    assert osqp["osqp"]["rho"] == pytest.approx(sweep["rho"], rel=1e-12)
+    assert {t["rho"] for t in sweep["tried"]} == set(sweep["grid"])
+    complete = [t for t in sweep["tried"] if t["complete"]]
+    assert all(t["within_tol"] and t["max_error"] <= spec.TOLERANCE for t in complete)
+    best = min(t["total_iterations"] for t in complete)
+    assert sweep["chosen"]["total_iterations"] == best
+    for t in sweep["tried"]:
+        if not t["complete"] and t["stopped_because"].startswith("more"):
+            assert t["iterations_so_far"] > best
+    assert osqp["osqp"]["c_iterations_match_sweep"] is True
+    its = osqp["iterations"]
+    assert its["max"] == sweep["chosen"]["max_iterations"] and its["median"] == sweep["chosen"]["median_iterations"]
+    old = report["horizons"]["10"]["solvers"]["osqp_codegen_first_step_rho"]["osqp"]
+    assert old["rho_choice"].startswith("adaptive rule") and old["rho"] > 0
+
+
+def test_labels_name_the_installed_versions(bench_run):
+    out, report = bench_run
+    osqp, daqp = metadata.version("osqp"), metadata.version("daqp")
+    assert f"OSQP {osqp}" in spec.SOLVER_LABELS["osqp_python"] and f"DAQP {daqp}" in spec.SOLVER_LABELS["daqp"]
+    assert report["machine"]["osqp"] == osqp and report["machine"]["daqp"] == daqp
+
+
+def test_caveats_are_computed_from_the_run(bench_run):
+    _, report = bench_run
+    text = "\n".join(report["caveats"])
+    active = len(report["horizons"]["10"]["active_steps"])
+    assert f"H = 10: {active} of {STEPS} ({100 * active / STEPS:.1f} %)" in text
+    assert f"load average {report['machine']['load_average_at_start'][0]:g} at the start" in text
+    rho = report["horizons"]["10"]["solvers"]["osqp_codegen"]["osqp"]["rho"]
+    assert f"H = 10: ρ = {rho:g}" in text
+
+
 def test_markdown_and_plot_come_from_the_same_run(bench_run):
     out, report = bench_run
     md = (out / "BENCHMARKS.md").read_text()
     assert "result.json" in md and report["machine"]["cpu"] in md
     for name, s in report["horizons"]["10"]["solvers"].items():
-        row = (f"| 10 | {bench.SOLVER_LABELS[name]} | {bench._fmt_us(s['median_us'])}")
+        row = (f"| 10 | {spec.SOLVER_LABELS[name]} | {markdown.fmt_us(s['median_us'])}")
         assert row in md, row
         assert f"{s['max_error']:.1e} | {s['within_tol']:.3f} |" in md
-    png = (out / bench.PNG_NAME).read_bytes()
+    for c in report["caveats"]:
+        assert f"- {c}" in md
+    assert f"| 10 | {report['horizons']['10']['solvers']['osqp_codegen']['osqp']['rho']:g} **(chosen)** |" in md
+    png = (out / spec.PNG_NAME).read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10000
+    assert sorted(p.name for p in out.iterdir()) == sorted([spec.MD_NAME, spec.PNG_NAME, "result.json"])
 
 
-def test_c_harness_returns_what_the_generated_solver_computes(tmp_path, config):
-    """The C loop (bench_main.c + adapter) against the same solver through cffi, same sequence."""
+@pytest.mark.parametrize("prefix", ["mpc", "ctl"])
+def test_c_harness_returns_what_the_generated_solver_computes(tmp_path, config, prefix):
+    """The C loop (bench_main.c + adapter) against the same solver through cffi, same sequence;
+    a folder generated with another prefix goes through the same adapter."""
     from firmware_sim.sil.build import CompiledSolver
-    seq = bench.record_sequence(config, 10, "pulse", 12, tmp_path, need_f32=False)
-    exe = bench.compile_generated_harness(seq.folders["f64"], tmp_path / "bench_f64")
-    run = bench.run_harness(exe, bench.generated_inputs(seq), 2, tmp_path)
-    solver = CompiledSolver(seq.folders["f64"])
+    opened = []
+    try:
+        seq = sequence.record_sequence(config, 10, "pulse", 12, False, opened)
+    finally:
+        for o in opened:
+            o.close()
+    folder = generate(config.replace("mpc", horizon=10), tmp_path / "gen", GenerateOptions(prefix=prefix)).out_dir
+    exe = harness.compile_generated_harness(folder, tmp_path / "bench_f64", prefix)
+    run = harness.run_harness(exe, generated_inputs(seq), 2, tmp_path)
+    solver = CompiledSolver(folder)
     solver.reset()
     for k in range(seq.steps):
         _, info = solver.solve(seq.x0[k], seq.ref[k])
         assert info.iterations == run.iterations[k] and info.status == run.status[k]
         assert np.abs(solver.input_sequence().ravel() - run.answers[k]).max() < 1e-12
+    assert run.iterations.max() > 0                    # the constrained start ran ADMM
     assert run.times_ns.shape == (2, seq.steps) and (run.times_ns > 0).all()
+
+
+def test_solver_folder_runs_its_own_horizon_without_variants(tmp_path, config, monkeypatch):
+    """--solver DIR: the folder's horizon (not the default 10, 20, 30), its float type only, no
+    cap build.  firmware_sim.solver.load is stood in by obtain() on the same robot file until the
+    loader lands (the real loader is exercised below)."""
+    loaded = solver_api.obtain(config.replace("mpc", horizon=6), "double", tag="test-bench")
+    try:
+        monkeypatch.setattr(solver_api, "load", lambda folder: loaded if str(folder) == str(loaded.folder)
+                            else pytest.fail(f"loaded {folder}"))
+        out = tmp_path / "b"
+        assert main(["bench", "--solver", str(loaded.folder), "--steps", "30", "--repeats", "1",
+                     "--solvers", "generated_f64,daqp", "--out", str(out)]) == 0
+        report = json.loads((out / "bench.json").read_text())
+    finally:
+        loaded.close()
+    assert list(report["horizons"]) == ["6"] and report["solver_folder"] == str(loaded.folder)
+    h = report["horizons"]["6"]
+    assert list(h["solvers"]) == ["generated_f64", "daqp"] and list(h["generated_settings"]) == ["f64"]
+    assert "at_cap" not in h["solvers"]["generated_f64"]
+    assert h["solvers"]["generated_f64"]["within_tol"] == 1.0
+    assert any("--solver" in c for c in report["caveats"])
+
+
+def test_solver_folder_with_the_real_loader(tmp_path):
+    """The committed generated_c/pruning_robot through firmware_sim.solver.load."""
+    try:
+        solver_api.load("generated_c/pruning_robot").close()
+    except NotImplementedError as err:
+        pytest.skip(f"firmware_sim.solver.load is not implemented in this branch yet (the loader room): {err}")
+    out = tmp_path / "b"
+    assert main(["bench", "--solver", "generated_c/pruning_robot", "--steps", "20", "--repeats", "1",
+                 "--solvers", "generated_f64,daqp", "--out", str(out)]) == 0
+    report = json.loads((out / "bench.json").read_text())
+    assert list(report["horizons"]) == [str(json.loads(open("generated_c/pruning_robot/mpc_context.json").read())
+                                            ["horizon"])]
 
 
 @pytest.mark.parametrize("argv, message", [
@@ -80,6 +175,10 @@ def test_c_harness_returns_what_the_generated_solver_computes(tmp_path, config):
     (["--horizons", "10,500"], "--horizons 10,500: at most 50"),
     (["--scenario", "hover"], "--scenario: unknown scenario 'hover'"),
     (["--horizon", "10", "--horizons", "20"], "--horizon and --horizons"),
+    (["--solver", "generated_c/pruning_robot", "--horizons", "20"], "--solver and --horizons"),
+    (["--solver", "generated_c/pruning_robot", "--pil"], "--solver and --pil"),
+    (["--solver", "generated_c/pruning_robot", "--solvers", "generated_f32"], "--solvers generated_f32: the --solver"),
+    (["--solver", "/nonexistent/folder"], "--solver /nonexistent/folder: not a folder"),
 ])
 def test_bad_arguments_are_one_line_errors(argv, message, capsys, tmp_path):
     assert main(["bench", "--out", str(tmp_path / "b")] + argv) == 2
