@@ -19,7 +19,7 @@ from .robot import ConfigError, RobotConfig, load_robot
 EXTERNAL_COMMANDS = {
     "simulate": ("firmware_sim.commands", "run the closed loop through the generated C and report"),
     "check": ("firmware_sim.commands", "compare the generated C with OSQP on random states"),
-    "report": ("firmware_sim.report.run", "reproduce the paper's experiments: figures, report.json, report.md"),
+    "report": ("firmware_sim.report.command", "reproduce the paper's experiments: figures, report.json, report.md"),
     "pil": ("firmware_sim.pil.runner", "cross-compile and run the solver on an emulated Cortex-M (QEMU)"),
     "bench": ("firmware_sim.bench.command", "benchmark the generated solver against OSQP, OSQP codegen and DAQP"),
     "campaign": ("firmware_sim.campaign.run", "Monte Carlo robustness campaign on Dask"),

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from codegen.cli import main
-from firmware_sim.report import run as report
+from firmware_sim import solver as solver_api
+from firmware_sim.report import metrics, spec
 from firmware_sim.sil.scenarios import scenario
 from firmware_sim.sil.loop import Trajectory, recovered_at
 from firmware_sim.sil.torque_authority import axis_authority, lateral_saw_limit
@@ -82,7 +83,7 @@ def test_metrics_match_the_recorded_trajectories(reported):
         assert s["iterations"]["median_after_0_5s"] == np.median(its[t >= 0.5 - 1e-9])
         d = data[f"{name}/osqp_diff"]
         assert s["osqp_max_abs_diff"] == pytest.approx(np.nanmax(d), rel=1e-12)
-        assert s["osqp_max_abs_diff"] <= report.OSQP_TOLERANCE_N
+        assert s["osqp_max_abs_diff"] <= spec.OSQP_TOLERANCE_N
 
 
 def test_recovery_time_recomputed_from_the_two_runs(reported):
@@ -90,9 +91,9 @@ def test_recovery_time_recomputed_from_the_two_runs(reported):
     t = data["pulse/t"]
     dev = np.rad2deg(np.abs(data["pulse/x"][:, :3] - data["pulse_undisturbed/x"][:, :3])).max(axis=1)
     assert dev[t < 3.0 - 1e-9].max() == 0.0          # identical flights until the pulse starts
-    assert dev.max() > report.RECOVERY_TOLERANCE_DEG   # the pulse did push the robot out
+    assert dev.max() > spec.RECOVERY_TOLERANCE_DEG   # the pulse did push the robot out
     after = np.nonzero(t >= 3.25 - 1e-9)[0]
-    bad = after[dev[after] > report.RECOVERY_TOLERANCE_DEG]
+    bad = after[dev[after] > spec.RECOVERY_TOLERANCE_DEG]
     expected = t[bad[-1] + 1] - 3.25
     rec = doc["scenarios"]["pulse"]
     assert rec["recovery_time_s"] == pytest.approx(expected, abs=1e-12)
@@ -119,7 +120,7 @@ def test_iteration_cap_replay_reproduces_the_c(reported):
     cap = reported[1]["iteration_cap_replay"]
     assert cap["replay_matches_c_iterations"] is True
     assert cap["steps"] == 50 and cap["cap"] == 40
-    assert cap["max_abs_diff_uncapped_n"] <= report.OSQP_TOLERANCE_N
+    assert cap["max_abs_diff_uncapped_n"] <= spec.OSQP_TOLERANCE_N
 
 
 def test_markdown_has_the_tables_figures_arithmetic_and_pil(reported, config, pil_file):
@@ -198,14 +199,14 @@ def test_cost_settled_on_a_synthetic_periodic_cost():
     tr.objective = list(100 * (1.5 + np.sin(t)) + 5000 * np.exp(-t / 0.1))
     envelope = 250.0
     expected = t[np.nonzero(np.asarray(tr.objective) > 1.05 * envelope)[0][-1]] + 0.01
-    assert report.cost_settled_s(tr, scen) == pytest.approx(expected)
+    assert metrics.cost_settled_s(tr, scen) == pytest.approx(expected)
     assert 0.2 < expected < 0.5
     tr.t, tr.objective = tr.t[:500], tr.objective[:500]          # 5 s < one 2π period
-    assert report.cost_settled_s(tr, scen) is None
+    assert metrics.cost_settled_s(tr, scen) is None
 
 
 def test_plan_adds_only_the_runs_the_metrics_need():
-    runs, baselines, nominals, traced = report.plan_runs([scenario(n) for n in ("tracking", "pulse", "inertia")])
+    runs, baselines, nominals, traced = spec.plan_runs([scenario(n) for n in ("tracking", "pulse", "inertia")])
     assert [r.name for r in runs] == ["tracking", "pulse", "inertia", "tracking_traced"]
     assert baselines == {"pulse": "tracking"} and nominals == {"inertia": "tracking"}
     assert [r.cross_check for r in runs] == [True, True, True, False] and runs[-1].trace
@@ -217,6 +218,8 @@ def test_plan_adds_only_the_runs_the_metrics_need():
     (["--seconds", "0"], "--seconds 0.0: must be a positive number of seconds"),
     (["--seconds", "nan"], "--seconds nan: must be a positive number of seconds"),
     (["--pil-json", "/nonexistent/pil.json"], "--pil-json /nonexistent/pil.json: cannot read"),
+    (["--solver", "generated_c/pruning_robot", "--horizon", "10"], "--solver and --horizon: the generated folder"),
+    (["--solver", "/nonexistent/folder"], "--solver /nonexistent/folder: not a folder"),
 ])
 def test_user_errors_are_one_line_and_write_nothing(tmp_path, capsys, argv, message):
     out = tmp_path / "rep"
@@ -241,28 +244,75 @@ def test_pil_json_must_be_an_object_and_out_a_folder(tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "pil.json"]
 
 
-def test_publishing_into_an_earlier_report_replaces_only_its_files(tmp_path):
+def test_a_rerun_into_an_earlier_report_replaces_only_its_files(tmp_path, capsys):
+    """Through the real command: the report's files are replaced, figures it did not draw this time
+    are dropped, a user's own file stays, no partial folder is left, and the progress written to a
+    pipe (pytest's capture is not a terminal) is plain lines without carriage returns."""
     out = tmp_path / "rep"
     (out / "figures").mkdir(parents=True)
     (out / "report.json").write_text("{}")
     (out / "figures" / "stale.png").write_bytes(b"old")
     (out / "figures" / "attitude.png").write_bytes(b"old")
     (out / "notes.txt").write_text("mine")
-    partial = report._prepare_out(out)
-    (partial / "figures").mkdir()
-    (partial / "figures" / "attitude.png").write_bytes(b"new")
-    (partial / "report.json").write_text('{"new": 1}')
-    report._publish(partial, out)
-    assert (out / "figures" / "attitude.png").read_bytes() == b"new"
+    assert main(["report", "--out", str(out), "--seconds", "0.2", "--scenarios", "tracking"]) == 0
+    err = capsys.readouterr().err
+    assert "\r" not in err and "report: run 1/" in err
+    assert (out / "figures" / "attitude.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not (out / "figures" / "stale.png").exists()
     assert (out / "notes.txt").read_text() == "mine"
-    assert json.loads((out / "report.json").read_text()) == {"new": 1}
-    assert not partial.exists()
-    fresh = tmp_path / "fresh"
-    partial = report._prepare_out(fresh)
-    (partial / "report.md").write_text("x")
-    report._publish(partial, fresh)
-    assert (fresh / "report.md").read_text() == "x"
+    assert json.loads((out / "report.json").read_text())["scenarios"].keys() == {"tracking"}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["rep"]
     umask = os.umask(0)
     os.umask(umask)
+    fresh = tmp_path / "fresh"
+    assert main(["report", "--out", str(fresh), "--seconds", "0.1", "--scenarios", "tracking"]) == 0
     assert fresh.stat().st_mode & 0o777 == 0o777 & ~umask       # a normal folder, not mkdtemp's 0700
+
+
+def test_a_failure_while_writing_leaves_out_untouched(tmp_path, monkeypatch):
+    """An error after the flights (here: in the figures) publishes nothing."""
+    from firmware_sim.report import output
+    out = tmp_path / "rep"
+    out.mkdir()
+    (out / "report.json").write_text('{"old": 1}')
+
+    def broken(*_):
+        raise RuntimeError("figure failed")
+    monkeypatch.setattr(output, "figure_set", broken)
+    with pytest.raises(RuntimeError, match="figure failed"):
+        main(["report", "--out", str(out), "--seconds", "0.1", "--scenarios", "tracking"])
+    assert json.loads((out / "report.json").read_text()) == {"old": 1}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["rep"]
+
+
+def test_solver_folder_is_flown_as_it_is(tmp_path, config, monkeypatch):
+    """--solver DIR flies that folder (its horizon, its settings) without generating; load is stood
+    in by obtain() on a robot file with another horizon until the loader lands."""
+    loaded = solver_api.obtain(config.replace("mpc", horizon=7), "double", tag="test-report")
+    closed = []
+    monkeypatch.setattr(loaded, "close", lambda: closed.append(True))
+    monkeypatch.setattr(solver_api, "load", lambda folder: loaded if str(folder) == str(loaded.folder)
+                        else pytest.fail(f"loaded {folder}"))
+    monkeypatch.setattr(solver_api, "obtain", lambda *a, **k: pytest.fail("--solver must not generate"))
+    out = tmp_path / "rep"
+    try:
+        assert main(["report", "--out", str(out), "--solver", str(loaded.folder), "--seconds", "0.3",
+                     "--scenarios", "tracking"]) == 0
+    finally:
+        type(loaded).close(loaded)
+    doc = json.loads((out / "report.json").read_text())
+    assert doc["solver"]["horizon"] == 7 and doc["solver"]["folder"] == str(loaded.folder)
+    assert doc["solver"]["eps_abs"] == loaded.settings["eps_abs"] and closed == [True]
+    assert "--solver" in doc["run"]["command"]
+    assert f"Solver: the generated folder `{loaded.folder}`" in (out / "report.md").read_text()
+
+
+def test_solver_folder_with_the_real_loader(tmp_path):
+    try:
+        solver_api.load("generated_c/pruning_robot").close()
+    except NotImplementedError as err:
+        pytest.skip(f"firmware_sim.solver.load is not implemented in this branch yet (the loader room): {err}")
+    out = tmp_path / "rep"
+    assert main(["report", "--out", str(out), "--solver", "generated_c/pruning_robot", "--seconds", "0.2",
+                 "--scenarios", "tracking"]) == 0
+    assert json.loads((out / "report.json").read_text())["solver"]["folder"] == "generated_c/pruning_robot"
