@@ -1,8 +1,11 @@
-# `make bench`: the solver benchmark of firmware_sim/bench.py on the default robot, H = 10, 20, 30:
-# the generated C (float64, float32) against OSQP (Python and its generated C) and DAQP on the
-# paper's closed loop, plus the float32 solver's instructions per solve on the emulated Cortex-M4F.
+# `make bench`: the solver benchmark (firmware_sim/bench/, `mpcgen bench`) on the default robot,
+# H = 10, 20, 30: the generated C (float64, float32) against OSQP (Python; its generated C with the
+# fixed rho of a sweep on the sequence, and with the rho of its first step) and DAQP on the paper's
+# closed loop, plus the float32 solver's instructions per solve on the emulated Cortex-M4F.
 # Writes BENCHMARKS.md, bench_time_vs_horizon.png and bench.json into BENCH_OUT (default: the
 # repository root, where they are committed).  A few minutes on a 2-core machine.
+# One generated folder instead:  make bench BENCH_ARGS="--solver generated_c/pruning_robot"
+# (its own horizon and float type; no float32 or iteration-cap variant; --pil is refused with it).
 # One BLAS thread: the offline rho tuning is 3-4x faster on a shared 2-core machine.
 BENCH_OUT ?= .
 BENCH_ARGS ?= --pil

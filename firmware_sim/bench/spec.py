@@ -52,7 +52,7 @@ SOLVER_LABELS = solver_labels()
 @dataclass(frozen=True)
 class BenchSpec:
     """One benchmark request, validated: every field is usable as it is."""
-    horizons: tuple[int, ...]          # with a solver folder: that folder's horizon only
+    horizons: tuple[int, ...]          # ignored with a solver folder: the room benchmarks its horizon
     solvers: tuple[str, ...]           # in SOLVER_NAMES order
     steps: int                         # closed-loop steps recorded per horizon
     repeats: int                       # timed passes over the sequence
