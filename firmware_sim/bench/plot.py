@@ -6,7 +6,7 @@ import io
 from .spec import SOLVER_LABELS, SOLVER_NAMES
 
 STYLES = {"generated_f64": ("C0", "o-"), "generated_f32": ("C0", "s--"), "osqp_python": ("C1", "^-"),
-          "osqp_codegen": ("C3", "v-"), "osqp_codegen_first_step_rho": ("C3", "1:"), "daqp": ("C2", "D-"),
+          "osqp_codegen": ("C3", "v-"), "osqp_codegen_first_step_rho": ("C3", "X--"), "daqp": ("C2", "D-"),
           "daqp_internal": ("C2", "d:")}
 
 
