@@ -32,6 +32,7 @@ MANIFEST = (
     ("mpc_solver.h.j2", "mpc_solver.h"),
     ("mpc_solver.c.j2", "mpc_solver.c"),
     ("mpc.mk.j2", "mpc.mk"),
+    ("mpc_example.c.j2", "mpc_example.c"),   # a minimal main: the first thing an integrator builds
 )
 
 _PREFIX_RE = re.compile(r"^[a-z][a-z0-9_]{0,30}$")

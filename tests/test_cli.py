@@ -12,9 +12,10 @@ def test_generate_writes_a_complete_folder(tmp_path, capsys):
     out = tmp_path / "solver"
     assert main(["generate", "--out", str(out), "--prefix", "att", "--float", "float"]) == 0
     assert sorted(p.name for p in out.iterdir()) == sorted(
-        ["att.mk", "att_config.h", "att_context.json", "att_data.c", "att_data.h", "att_solver.c", "att_solver.h"])
+        ["att.mk", "att_config.h", "att_context.json", "att_data.c", "att_data.h", "att_example.c", "att_solver.c",
+         "att_solver.h"])
     assert "typedef float att_float;" in (out / "att_config.h").read_text()
-    assert "wrote 7 files" in capsys.readouterr().out
+    assert "wrote 8 files" in capsys.readouterr().out
 
 
 def test_simulate_reports_the_closed_loop(tmp_path):

@@ -37,8 +37,9 @@ def test_cortex_m7_cross_build_reports_and_enforces_bounds(fast_robot, tmp_path,
     assert rc == 1
     assert re.search(r"cross: FAILED: stack \d+ B exceeds the bound 64 B", captured.err)
     assert "size report: libmpc.a for cortex-m7 (double)" in captured.out
-    # the solver was compiled as the generated mpc.mk says: strict C99, every warning an error
-    assert re.search(r"arm-none-eabi-gcc -std=c99 -Wall -Wextra -Werror -pedantic .*-mcpu=cortex-m7 .*mpc_solver\.c",
+    # the solver was compiled as the generated mpc.mk says (strict C99, target flags), and the
+    # project's own build adds -Werror (mpc.mk leaves it to the integrator)
+    assert re.search(r"arm-none-eabi-gcc -std=c99 -Wall -Wextra -pedantic .*-mcpu=cortex-m7 .*-Werror .*mpc_solver\.c",
                      captured.out)
     assert (out / "build" / "libmpc.a").exists() and (out / "build" / "pil_firmware.elf").exists()
     report = json.loads((tmp_path / "size.json").read_text())

@@ -49,6 +49,7 @@ def test_stress_under_asan_and_ubsan(small, tmp_path):
     # every path was exercised: solved, the iteration cap, rejected input, traces and resets
     assert counts["solved"] >= 3000 and counts["max_iter"] >= 10 and counts["invalid_input"] >= 1500
     assert counts["max_iterations"] == max_iter and counts["traced"] >= 1500 and counts["resets"] >= 50
+    assert counts["null_calls"] >= 100          # NULL x0 / ref / u rejected without a write through them
 
 
 def test_stress_under_valgrind(small, tmp_path):

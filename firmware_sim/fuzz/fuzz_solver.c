@@ -91,7 +91,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size);
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
 {
     static mpc_float x0[MPC_NX], ref[MPC_NXH], x0_copy[MPC_NX], ref_copy[MPC_NXH], u[MPC_NU];
-    static mpc_float trace[MPC_MAX_ITER];
+    static mpc_float trace[MPC_COST_TRACE_LEN];
     byte_reader r = {data, size, 0};
     const int mode = read_byte(&r);
     const int scales = read_byte(&r);
@@ -113,7 +113,8 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
     for (step = 0; step < steps; ++step) {
         const char *broken;
         int rc;
-        broken = checked_call(x0, ref, x0_copy, ref_copy, u, &info, use_trace ? trace : 0, &rc, &tally);
+        broken = checked_call(x0, ref, x0_copy, ref_copy, u, &info, use_trace ? trace : 0, MPC_COST_TRACE_LEN, &rc,
+                              &tally);
         if (broken) {
             fail(broken, step, rc, x0_copy, ref_copy);
         }

@@ -10,7 +10,9 @@
  *    bounds, in every status; u is the first stage of the sequence;
  *  - the iteration count is within [0, MPC_MAX_ITER] (MPC_MAX_ITER_REACHED: exactly the cap);
  *  - prim_res, dual_res and objective are finite; the cost trace has one finite entry per
- *    iteration and nothing is written past it;
+ *    iteration, up to its length argument, and nothing is written past min(iterations, length);
+ *  - a NULL x0, ref or u <=> MPC_INVALID_INPUT, nothing written through it, the safe sequence
+ *    (null_argument_check);
  *  - the inputs x0 and ref are not modified.
  */
 #ifndef SOLVER_CHECKS_H
@@ -60,16 +62,17 @@ typedef struct {
     long status[4];         /* calls per status MPC_SOLVED .. MPC_NUMERICAL_ERROR */
     long traced;            /* calls through mpc_solve_trace */
     long resets;            /* mpc_reset calls */
+    long null_calls;        /* calls with a NULL argument (null_argument_check) */
     int max_iterations;     /* largest info.iterations seen */
 } check_tally;
 
 /* Check one call: x0_copy/ref_copy are the inputs as they were before the call, trace the cost
- * buffer of MPC_MAX_ITER entries pre-filled with CHECK_TRACE_SENTINEL (or NULL).  Returns NULL
- * when every guarantee holds, else the first one broken. */
+ * buffer of MPC_COST_TRACE_LEN entries pre-filled with CHECK_TRACE_SENTINEL (or NULL) of which the
+ * solver was given trace_len.  Returns NULL when every guarantee holds, else the first one broken. */
 static const char *check_solve(const mpc_float x0[MPC_NX], const mpc_float ref[MPC_NXH],
                                const mpc_float x0_copy[MPC_NX], const mpc_float ref_copy[MPC_NXH],
                                int rc, const mpc_float u[MPC_NU], const mpc_info *info,
-                               const mpc_float *trace, check_tally *tally)
+                               const mpc_float *trace, int trace_len, check_tally *tally)
 {
     const mpc_float *seq = mpc_input_sequence();
     const int valid = check_input_is_valid(x0_copy, ref_copy);
@@ -116,12 +119,13 @@ static const char *check_solve(const mpc_float x0[MPC_NX], const mpc_float ref[M
         }
     }
     if (trace) {
-        for (i = 0; i < MPC_MAX_ITER; ++i) {
-            if (i < info->iterations && rc != MPC_NUMERICAL_ERROR && !check_finite(trace[i])) {
+        const int written = info->iterations < trace_len ? info->iterations : (trace_len > 0 ? trace_len : 0);
+        for (i = 0; i < MPC_COST_TRACE_LEN; ++i) {
+            if (i < written && rc != MPC_NUMERICAL_ERROR && !check_finite(trace[i])) {
                 return "non-finite cost trace entry";
             }
-            if (i >= info->iterations && trace[i] != CHECK_TRACE_SENTINEL) {
-                return "cost trace written past info.iterations";
+            if (i >= written && trace[i] != CHECK_TRACE_SENTINEL) {
+                return "cost trace written past min(info.iterations, cost_trace_len)";
             }
         }
         tally->traced += 1;
@@ -135,12 +139,13 @@ static const char *check_solve(const mpc_float x0[MPC_NX], const mpc_float ref[M
 }
 
 /* One checked call, as both drivers make it: keep copies of the inputs (x0_copy, ref_copy receive
- * them), pre-fill the trace buffer with the sentinel when tracing, call mpc_solve_trace or
- * mpc_solve, and check every guarantee.  *rc receives the status; returns check_solve's verdict. */
+ * them), pre-fill the trace buffer (MPC_COST_TRACE_LEN entries) with the sentinel when tracing,
+ * call mpc_solve_trace with trace_len or mpc_solve, and check every guarantee.  *rc receives the
+ * status; returns check_solve's verdict. */
 static const char *checked_call(mpc_float x0[MPC_NX], mpc_float ref[MPC_NXH],
                                 mpc_float x0_copy[MPC_NX], mpc_float ref_copy[MPC_NXH],
-                                mpc_float u[MPC_NU], mpc_info *info, mpc_float *trace, int *rc,
-                                check_tally *tally)
+                                mpc_float u[MPC_NU], mpc_info *info, mpc_float *trace, int trace_len,
+                                int *rc, check_tally *tally)
 {
     int i;
     for (i = 0; i < MPC_NX; ++i) {
@@ -150,14 +155,46 @@ static const char *checked_call(mpc_float x0[MPC_NX], mpc_float ref[MPC_NXH],
         ref_copy[i] = ref[i];
     }
     if (trace) {
-        for (i = 0; i < MPC_MAX_ITER; ++i) {
+        for (i = 0; i < MPC_COST_TRACE_LEN; ++i) {
             trace[i] = CHECK_TRACE_SENTINEL;
         }
-        *rc = mpc_solve_trace(x0, ref, u, info, trace);
+        *rc = mpc_solve_trace(x0, ref, u, info, trace, trace_len);
     } else {
         *rc = mpc_solve(x0, ref, u, info);
     }
-    return check_solve(x0, ref, x0_copy, ref_copy, *rc, u, info, trace, tally);
+    return check_solve(x0, ref, x0_copy, ref_copy, *rc, u, info, trace, trace_len, tally);
+}
+
+/* A call with one NULL argument (which: 0 x0, 1 ref, 2 u; info NULL too when drop_info): must be
+ * MPC_INVALID_INPUT with no iteration and the safe sequence, and write nothing through the NULL
+ * (a write would crash or show up under ASan).  u, when passed, must get the safe command.
+ * Returns NULL when it holds, else what broke. */
+static const char *null_argument_check(const mpc_float x0[MPC_NX], const mpc_float ref[MPC_NXH],
+                                       mpc_float u[MPC_NU], int which, int drop_info)
+{
+    mpc_info info;
+    const mpc_float *seq;
+    int rc, i;
+    memset(&info, 0x5a, sizeof info);
+    rc = mpc_solve(which == 0 ? 0 : x0, which == 1 ? 0 : ref, which == 2 ? 0 : u, drop_info ? 0 : &info);
+    if (rc != MPC_INVALID_INPUT) {
+        return "NULL argument not rejected with MPC_INVALID_INPUT";
+    }
+    if (!drop_info && (info.status != rc || info.iterations != 0)) {
+        return "NULL argument: info not filled (status, no iteration)";
+    }
+    seq = mpc_input_sequence();
+    for (i = 0; i < MPC_N; ++i) {
+        if (seq[i] != mpc_safe_u[i % MPC_NU]) {
+            return "NULL argument without the safe sequence";
+        }
+    }
+    for (i = 0; which != 2 && i < MPC_NU; ++i) {
+        if (u[i] != mpc_safe_u[i]) {
+            return "NULL argument without the safe command in u";
+        }
+    }
+    return 0;
 }
 
 #endif /* SOLVER_CHECKS_H */

@@ -9,7 +9,8 @@
  * Kinds of input (chosen per call): closed-loop sequences on the linear model (warm starts),
  * states inside / outside the bounds, log-uniform magnitudes up to the input limit, special
  * values (+-0, limit, just above it, FLT/DBL_MAX, subnormals, Inf, quiet and signalling NaN),
- * one non-finite entry among valid ones, random bit patterns, extreme references.
+ * one non-finite entry among valid ones, random bit patterns, extreme references; a NULL x0,
+ * ref or u now and then (null_argument_check), and cost traces shorter than the iterations.
  */
 #include <stdint.h>
 #include <stdio.h>
@@ -175,7 +176,7 @@ int main(int argc, char **argv)
     }
     count = strtol(argv[1], 0, 10);
     rng_state = (uint64_t)strtoull(argv[2], 0, 10);
-    trace = (mpc_float *)malloc(sizeof(mpc_float) * MPC_MAX_ITER);   /* exact size: ASan sees overruns */
+    trace = (mpc_float *)malloc(sizeof(mpc_float) * MPC_COST_TRACE_LEN);   /* exact size: ASan sees overruns */
     if (!trace) {
         return 2;
     }
@@ -184,6 +185,8 @@ int main(int argc, char **argv)
     for (call = 0; call < count; ++call) {
         int kind = below(100);
         int use_trace = below(4) == 0;
+        /* mostly the whole buffer; else a shorter length (nothing may be written past it) */
+        int trace_len = below(3) ? MPC_COST_TRACE_LEN : below(MPC_COST_TRACE_LEN + 1) - below(2);
         int rc;
         const char *broken;
         if (loop_left > 0) {
@@ -243,7 +246,16 @@ int main(int argc, char **argv)
             mpc_reset();
             tally.resets += 1;
         }
-        broken = checked_call(x0, ref, x0_copy, ref_copy, u, &info, use_trace ? trace : 0, &rc, &tally);
+        if (below(40) == 0) {                              /* a NULL argument (warm start kept) */
+            broken = null_argument_check(x0, ref, u, below(3), below(2));
+            if (broken) {
+                fprintf(stderr, "stress_driver: call %ld: %s\n", call, broken);
+                free(trace);
+                return 1;
+            }
+            tally.null_calls += 1;
+        }
+        broken = checked_call(x0, ref, x0_copy, ref_copy, u, &info, use_trace ? trace : 0, trace_len, &rc, &tally);
         if (broken) {
             fprintf(stderr, "stress_driver: call %ld: %s (status %d, iterations %d)\n", call, broken, rc,
                     info.iterations);
@@ -262,9 +274,9 @@ int main(int argc, char **argv)
     }
     free(trace);
     printf("{\"solves\": %ld, \"solved\": %ld, \"max_iter\": %ld, \"invalid_input\": %ld, "
-           "\"numerical_error\": %ld, \"traced\": %ld, \"resets\": %ld, \"max_iterations\": %d, "
+           "\"numerical_error\": %ld, \"traced\": %ld, \"resets\": %ld, \"null_calls\": %ld, \"max_iterations\": %d, "
            "\"horizon\": %d, \"double\": %d}\n",
            tally.solves, tally.status[0], tally.status[1], tally.status[2], tally.status[3], tally.traced,
-           tally.resets, tally.max_iterations, MPC_H, MPC_FLOAT_IS_DOUBLE);
+           tally.resets, tally.null_calls, tally.max_iterations, MPC_H, MPC_FLOAT_IS_DOUBLE);
     return 0;
 }

@@ -2,7 +2,7 @@
 
 ``make cross TARGET=cortex-m4f`` runs ``python -m firmware_sim.pil.cross``: generate the solver
 for the target (its float type), build ``libmpc.a`` and the PIL firmware with ``firmware.mk``
-(arm-none-eabi-gcc, the generated mpc.mk's -std=c99 -Wall -Wextra -Werror -pedantic), then
+(arm-none-eabi-gcc, the generated mpc.mk's -std=c99 -Wall -Wextra -pedantic, plus -Werror), then
 
 - flash = .text + .rodata (+ .data initial values), RAM = .data + .bss, of the solver library;
 - stack = the deepest chain from a public entry point over the call graph of

@@ -47,7 +47,8 @@ typedef struct {{
     int status; int iterations; {p}_float prim_res; {p}_float dual_res; {p}_float objective;
 }} {p}_info;
 int {p}_solve(const {p}_float *x0, const {p}_float *ref, {p}_float *u, {p}_info *info);
-int {p}_solve_trace(const {p}_float *x0, const {p}_float *ref, {p}_float *u, {p}_info *info, {p}_float *cost_trace);
+int {p}_solve_trace(const {p}_float *x0, const {p}_float *ref, {p}_float *u, {p}_info *info,
+                    {p}_float *cost_trace, int cost_trace_len);
 const {p}_float *{p}_input_sequence(void);
 void {p}_reset(void);
 """
@@ -128,7 +129,7 @@ class CompiledSolver:
         self._ctype = f"{p}_float"
         self._info = self.ffi.new(f"{p}_info *")
         self._u = np.zeros(self.nu, dtype=self.dtype)
-        self._trace = np.zeros(self.max_iter, dtype=self.dtype)
+        self._trace = np.zeros(self.max_iter, dtype=self.dtype)    # <PREFIX>_COST_TRACE_LEN entries
 
     def _ptr(self, a: np.ndarray):
         return self.ffi.cast(f"{self._ctype} *", self.ffi.from_buffer(a))
@@ -141,7 +142,8 @@ class CompiledSolver:
         x0 = np.ascontiguousarray(x0, dtype=self.dtype).reshape(self.nx)
         ref = np.ascontiguousarray(ref, dtype=self.dtype).reshape(self.horizon * self.nx)
         if trace:
-            self._solve_trace(self._ptr(x0), self._ptr(ref), self._ptr(self._u), self._info, self._ptr(self._trace))
+            self._solve_trace(self._ptr(x0), self._ptr(ref), self._ptr(self._u), self._info, self._ptr(self._trace),
+                              len(self._trace))
         else:
             self._solve(self._ptr(x0), self._ptr(ref), self._ptr(self._u), self._info)
         i = self._info
