@@ -1,6 +1,7 @@
 """The generated C as C: strict warnings, no heap, prefixes that link together, byte-exact
 regeneration, and a solver for other dimensions checked against OSQP."""
 import filecmp
+import os
 import re
 import shutil
 import subprocess
@@ -9,9 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from codegen.admm import AdmmSettings, build_admm_data
+from codegen.admm import AdmmSettings, RiccatiFactor, build_admm_data, rho_ladder, riccati_solve, riccati_solve_exact
 from codegen.condense import build_problem, condense
 from codegen.render import GenerateOptions, generate, write_solver
+from codegen.tune import row_rho
 from codegen.targets import get_target
 from firmware_sim.sil.build import CompiledSolver
 from firmware_sim.sil.loop import OsqpOracle
@@ -19,7 +21,15 @@ from codegen.tune import sample_instances
 
 ROOT = Path(__file__).resolve().parent.parent
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2"]
-COMPILERS = [cc for cc in ("gcc", "clang") if shutil.which(cc)]
+COMPILERS = ("gcc", "clang")
+
+
+def _require(cc):
+    """A missing compiler is a visible skip locally and a failure in CI (CI=true; .ci/run installs clang)."""
+    if shutil.which(cc) is None:
+        if os.environ.get("CI"):
+            pytest.fail(f"{cc} not installed, but CI installs it (.ci/run)")
+        pytest.skip(f"{cc} not installed")
 
 
 def _compile(cc, src, obj, include):
@@ -30,6 +40,7 @@ def _compile(cc, src, obj, include):
 @pytest.mark.parametrize("cc", COMPILERS)
 @pytest.mark.parametrize("which", ["generated", "generated_float"])
 def test_compiles_warning_free_and_without_heap(request, cc, which, tmp_path):
+    _require(cc)
     g = request.getfixturevalue(which)
     for name in ("mpc_solver.c", "mpc_data.c"):
         obj = tmp_path / (name + ".o")
@@ -46,12 +57,78 @@ def _data_names(g):
     return re.findall(r"^extern const mpc_float mpc_(\w+)\[", header, flags=re.M)
 
 
-def test_data_is_const_and_structure_not_zeros(generated):
-    header = (generated.out_dir / "mpc_data.h").read_text()
-    assert all("const" in line for line in header.splitlines() if line.startswith("extern"))
-    data = (generated.out_dir / "mpc_data.c").read_text()
-    # no dense P, K^-1 or Gamma: the largest array is the per-level Riccati gains
-    assert "Gamma" not in data and "Kinv" not in data
+def _c_arrays(path):
+    """Every `const mpc_float mpc_NAME[...] = {...};` of a generated data file, as float64 arrays."""
+    text = path.read_text()
+    found = re.findall(r"^const mpc_float mpc_(\w+)\[[^]]*\] = \{\n(.*?)\n\};", text, flags=re.M | re.S)
+    return {name: np.array([float(v.rstrip("f")) for v in body.replace("\n", " ").split(",") if v.strip()])
+            for name, body in found}
+
+
+def test_data_is_const_and_carries_the_factorisation(generated, qp, prob, rng, tmp_path):
+    """The data file's arrays land in read-only memory, hold exactly the storage the README states,
+    and are a correct factorisation: Riccati solves run on the arrays parsed back from the C text
+    equal dense solves of K = P + sigma I + C' diag(rho) C (every rho level) and of P (exact path).
+    Catches a transposed or mis-ordered array, a lost level, a dense matrix stored instead, or a
+    table moved out of flash."""
+    folder, s = generated.out_dir, generated.data.settings
+    obj = tmp_path / "data.o"
+    _compile("gcc", folder / "mpc_data.c", obj, folder)
+    table = subprocess.run(["nm", "-S", str(obj)], check=True, capture_output=True, text=True).stdout
+    kinds = {line.split()[-1]: line.split()[2] for line in table.splitlines() if len(line.split()) == 4}
+    arrays = _c_arrays(folder / "mpc_data.c")
+    assert set(kinds) == {f"mpc_{n}" for n in arrays} == {f"mpc_{n}" for n in _data_names(generated)}
+    assert set(kinds.values()) == {"R"}, kinds                       # .rodata: flash on an MCU
+    nx, nu, H, L = prob.nx, prob.nu, prob.horizon, s.rho_levels
+    # the storage formula of README ("The C API"): per rho level H (nu nx + nu^2) numbers, the exact
+    # factor H (2 nu nx + nx^2), the model and weights 4 nx^2 + 2 nx nu + nu^2, and vectors
+    stored = sum(a.size for a in arrays.values())
+    assert stored == (L * H * (nu * nx + nu * nu) + H * (2 * nu * nx + nx * nx) + 4 * nx * nx + 2 * nx * nu
+                      + nu * nu + (3 + 3 * L) * nx + (6 + 2 * L) * nu)
+    assert stored < prob.n * prob.n                                  # never a dense n x n matrix
+    A, B = arrays["A"].reshape(nx, nx), arrays["B"].reshape(nx, nu)
+    assert np.array_equal(A, prob.A) and np.array_equal(B, prob.B)
+    assert np.array_equal(arrays["A_T"].reshape(nx, nx), A.T) and np.array_equal(arrays["B_T"].reshape(nu, nx), B.T)
+
+    def factor(prefix, level=0):
+        k = arrays[f"K_{prefix}"].reshape(-1, H, nu, nx)[level]
+        gi = arrays["Ginv_admm"].reshape(L, H, nu, nu)[level] if prefix == "admm" else None
+        acl = arrays["Acl_exact"].reshape(H, nx, nx) if prefix == "exact" else None
+        lbt = arrays["LbT_exact"].reshape(H, nx, nu) if prefix == "exact" else None
+        return RiccatiFactor(K=k, Ginv=gi, Acl=acl, LbT=lbt)
+
+    g, h = rng.normal(size=(H, nu)), rng.normal(size=(H, nx))
+    rhs = g.ravel() + qp.Gamma.T @ h.ravel()
+    for level, f in enumerate(rho_ladder(s)):
+        assert np.allclose(arrays["rho_x"].reshape(L, nx)[level], row_rho(prob, s, f)[prob.n:prob.n + nx], rtol=1e-15)
+        rho = np.concatenate([np.tile(arrays["rho_u"].reshape(L, nu)[level], H), np.tile(arrays["rho_x"].reshape(L, nx)[level], H)])
+        K = qp.P + s.sigma * np.eye(prob.n) + qp.C.T @ (rho[:, None] * qp.C)
+        U, _ = riccati_solve(factor("admm", level), A, B, g, h)
+        dense = np.linalg.solve(K, rhs)
+        assert np.abs(U.ravel() - dense).max() < 1e-9 * np.abs(dense).max(), level
+    U, _ = riccati_solve_exact(factor("exact"), A, B, h)
+    dense = np.linalg.solve(qp.P, qp.Gamma.T @ h.ravel())
+    assert np.abs(U.ravel() - dense).max() < 1e-9 * np.abs(dense).max()
+
+
+def test_null_arguments_are_invalid_input_and_never_written(solver, prob):
+    """NULL x0, ref or u: MPC_INVALID_INPUT, no iteration, the safe sequence; NULL info is allowed."""
+    ffi, lib = solver.ffi, solver.lib
+    x0 = ffi.new("mpc_float[]", list(prob.x_trim))
+    ref = ffi.new("mpc_float[]", list(np.tile(prob.x_trim, prob.horizon)))
+    for which in range(3):
+        u = ffi.new("mpc_float[]", [-1.0] * prob.nu)
+        info = ffi.new("mpc_info *")
+        args = [x0, ref, u]
+        args[which] = ffi.NULL
+        assert lib.mpc_solve(*args, info) == 2 and info.status == 2 and info.iterations == 0
+        assert np.array_equal(solver.input_sequence(), np.tile(prob.u_trim, (prob.horizon, 1)))
+        if which != 2:
+            assert np.array_equal(list(u), prob.u_trim)
+        assert lib.mpc_solve_trace(*args, ffi.NULL, ffi.NULL, 0) == 2        # and info NULL too
+    u = ffi.new("mpc_float[]", prob.nu)
+    assert lib.mpc_solve(x0, ref, u, ffi.NULL) == 0                        # NULL info: solves
+    assert np.allclose(list(u), prob.u_trim, atol=1e-9)                     # at trim: the trim
 
 
 def test_two_prefixes_link_into_one_program(config, tmp_path):
