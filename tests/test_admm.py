@@ -88,21 +88,28 @@ def test_tight_tolerance_converges_to_the_nominal_qp(qp, prob):
 
 
 def test_dense_twin_follows_the_reference(qp, prob):
-    """The dense ADMM used offline for tuning takes the same steps as the Riccati reference."""
-    data = build_admm_data(prob, SETTINGS)
-    ref = AdmmReference(data)
-    Kinvs = ladder_inverses(qp, SETTINGS)
+    """The dense ADMM used offline for tuning takes the same steps as the Riccati reference: the
+    same iteration count and final rho level, and the same primal and dual iterates to 1e-3 of the
+    stopping tolerance eps_abs.  Both run the same double arithmetic in another order, so they
+    agree to rounding; a step that differs (a sign, a factor, a missed rho switch) moves the
+    iterates by far more than the tolerance within an iteration or two."""
     s = replace(SETTINGS, unconstrained_shortcut=False)
-    ref_ns = AdmmReference(build_admm_data(prob, s))
+    ref = AdmmReference(build_admm_data(prob, s))
+    Kinvs = ladder_inverses(qp, s)
+    tol = 1e-3 * s.eps_abs
+    lo, hi = np.tile(prob.u_min, prob.horizon), np.tile(prob.u_max, prob.horizon)
+    iterated = 0
     for inst in sample_instances(prob, 3, seed=5):
         q, l, u = qp.vectors(inst.x0, inst.ref)
-        x, it, ok, _, _ = admm_dense(qp, SETTINGS, q, l, u, Kinvs)
-        ref_ns.reset()
-        res = ref_ns.solve(inst.x0 + prob.x_trim, inst.ref + prob.x_trim)
-        assert ok and res.iterations == it
-        assert np.abs(np.clip(x, np.tile(prob.u_min, prob.horizon), np.tile(prob.u_max, prob.horizon))
-                      - (res.U - prob.u_trim).ravel()).max() < 1e-7
-    assert ref is not None
+        x, it, ok, y, level = admm_dense(qp, s, q, l, u, Kinvs)
+        ref.reset()
+        res = ref.solve(inst.x0 + prob.x_trim, inst.ref + prob.x_trim)
+        assert ok and res.status == SOLVED and res.iterations == it and ref.level == level
+        iterated += it
+        assert np.abs(np.clip(x, lo, hi) - (res.U - prob.u_trim).ravel()).max() < tol
+        y_ref = np.concatenate([ref.y_u.ravel(), ref.y_x.ravel()])
+        assert np.abs(y - y_ref).max() < tol * max(1.0, np.abs(y).max())
+    assert iterated > 3 * s.adapt_interval        # long enough that rho adaptation took part
 
 
 def test_soft_state_bounds_keep_an_infeasible_state_solvable(prob):

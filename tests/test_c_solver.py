@@ -66,10 +66,17 @@ def _worst_against_osqp(solver, prob, qp, count):
     return worst, statuses
 
 
+# The double solver's stated accuracy on the check distribution (README, "Measured": `mpcgen check
+# --samples 200`, worst 6.6e-4 N at seed 33 with the default eps_abs 1e-7 / eps_rel 1e-8, set by
+# the weakly acting boosters): at most 1e-3 N.  A regression a user would notice (stopping early,
+# a wrong rho, a lost iteration) leaves this band; the old 1e-2 N let a 15x loss through.
+DOUBLE_ACCURACY_N = 1e-3
+
+
 def test_double_c_matches_osqp(solver, prob, qp):
     worst, statuses = _worst_against_osqp(solver, prob, qp, 25)
     assert statuses == {"solved"}
-    assert worst < 1e-2
+    assert worst < DOUBLE_ACCURACY_N
 
 
 def test_float32_c_matches_osqp(solver_float, prob, qp):

@@ -6,6 +6,7 @@ import sys
 import pytest
 
 from codegen.cli import main
+from codegen.robot import load_robot
 
 
 def test_generate_writes_a_complete_folder(tmp_path, capsys):
@@ -27,8 +28,15 @@ def test_simulate_reports_the_closed_loop(tmp_path):
     assert m["status_counts"] == {"solved": 150}
     assert m["input_bound_violation"] == 0.0
     assert m["osqp_max_abs_diff"] <= 1e-2
-    assert m["iterations"]["max"] >= m["iterations"]["median"] >= 0
-    assert m["solve_time_us"]["p99"] >= m["solve_time_us"]["median"] > 0
+    # take-off from rest saturates the rotors (ADMM runs, the worst step is there); after 0.5 s no
+    # bound is active and every step takes the exact unconstrained path (0 iterations; README)
+    its = m["iterations"]
+    assert 0 < its["max_first_0_5s"] == its["max"] < load_robot().solver.max_iter
+    assert its["median_after_0_5s"] == 0 and its["median"] == 0
+    # microseconds per step: a solve through cffi cannot take under 0.1 us (seconds reported as us
+    # would); the statistics are ordered
+    t = m["solve_time_us"]
+    assert 0.1 < t["median"] <= t["p99"] <= t["max"] < float("inf")
 
 
 def test_check_against_osqp(tmp_path):
