@@ -72,7 +72,8 @@ def input_limit(prob: MpcProblem, double: bool, source: str = "") -> float:
     OVERFLOW_HEADROOM of the float type's largest value, and at most INPUT_LIMIT_CAP: 1e6 in
     float (its spacing there is 0.06, so larger states carry no digit on the scale of the
     bounds; and below 2^24) or 1e9 in double.  On the pruning robot (H = 20) the float bound
-    allows 5e11, so 1e6 leaves a factor 3e11 on the largest value; measured with the limit
+    allows 5.4e11, so at 1e6 the bound is 3e11 below the budget (3e17 below FLT_MAX; README,
+    Reliability); measured with the limit
     lifted, a float32 solve stays finite up to |x0| = 1e15 and overflows from 1e17 on
     (tests/test_reliability.py), so the bound is conservative.  A solver that could not even
     accept states 100 times its bounds is refused."""
