@@ -6,7 +6,7 @@ import pytest
 
 from codegen.admm import (AdmmReference, AdmmSettings, SOLVED, adapt_level, build_admm_data, gamma_transpose,
                           gamma_times, rho_ladder, riccati_solve)
-from codegen.tune import admm_dense, ladder_inverses, row_rho, sample_instances
+from codegen.tune import QpInstance, admm_dense, ladder_inverses, row_rho, sample_instances
 from firmware_sim.sil.loop import OsqpOracle
 
 SETTINGS = AdmmSettings(rho_input=0.1, rho_state=30.0, eps_abs=1e-5, eps_rel=1e-6, max_iter=1000, soft_weight=1000.0)
@@ -98,8 +98,10 @@ def test_dense_twin_follows_the_reference(qp, prob):
     Kinvs = ladder_inverses(qp, s)
     tol = 1e-3 * s.eps_abs
     lo, hi = np.tile(prob.u_min, prob.horizon), np.tile(prob.u_max, prob.horizon)
-    iterated = 0
-    for inst in sample_instances(prob, 3, seed=5):
+    iterated, state_duals = 0, 0.0
+    # three check QPs (input bounds active) and a state beyond its bounds (soft state rows active)
+    beyond = QpInstance(x0=1.5 * prob.x_max, ref=np.zeros((prob.horizon, prob.nx)))
+    for inst in sample_instances(prob, 3, seed=5) + [beyond]:
         q, l, u = qp.vectors(inst.x0, inst.ref)
         x, it, ok, y, level = admm_dense(qp, s, q, l, u, Kinvs)
         ref.reset()
@@ -109,7 +111,9 @@ def test_dense_twin_follows_the_reference(qp, prob):
         assert np.abs(np.clip(x, lo, hi) - (res.U - prob.u_trim).ravel()).max() < tol
         y_ref = np.concatenate([ref.y_u.ravel(), ref.y_x.ravel()])
         assert np.abs(y - y_ref).max() < tol * max(1.0, np.abs(y).max())
+        state_duals = max(state_duals, np.abs(ref.y_x).max())
     assert iterated > 3 * s.adapt_interval        # long enough that rho adaptation took part
+    assert state_duals > 1.0                      # the state rows' duals were compared too
 
 
 def test_soft_state_bounds_keep_an_infeasible_state_solvable(prob):
