@@ -4,8 +4,10 @@
  *
  * Input layout (any length; missing bytes read as zero):
  *   byte 0   mode: bit 0-1 how the values are read (0, 3: raw mpc_float bytes; 1: scaled 16-bit
- *            integers; 2: scaled state, raw reference), bit 2 cost trace on, bits 4-5 closed-loop
- *            steps after the first solve (0-3, warm starts on the solver's own linear model)
+ *            integers; 2: scaled state, raw reference), bit 2 cost trace on, bit 3 first a call
+ *            with one NULL argument (x0, ref or u by byte 1 mod 3; solver_checks.h
+ *            null_argument_check), bits 4-5 closed-loop steps after the first solve (0-3, warm
+ *            starts on the solver's own linear model)
  *   byte 1   scales of the 16-bit values: bits 0-2 state, bits 3-5 reference, as multiples of the
  *            state bounds from SCALES
  *   then     the NX state values, then the NXH reference values (r_1 .. r_H)
@@ -110,6 +112,12 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         ref[i] = encoding == 1 ? read_scaled(&r, i % MPC_NX, SCALES[(scales >> 3) & 7]) : read_raw(&r);
     }
     mpc_reset();
+    if ((mode >> 3) & 1) {
+        const char *broken = null_argument_check(x0, ref, u, scales % 3, (scales >> 6) & 1);
+        if (broken) {
+            fail(broken, -1, MPC_INVALID_INPUT, x0, ref);
+        }
+    }
     for (step = 0; step < steps; ++step) {
         const char *broken;
         int rc;
