@@ -11,7 +11,9 @@ import sys
 import tempfile
 from pathlib import Path
 
+from . import progress
 from .robot import ConfigError, RobotConfig, load_robot
+from .targets import check_horizon, get_target
 
 # Subcommands implemented outside this module: name -> (module, help).  Each module has
 # add_arguments(parser) and run(args) -> int.  firmware_sim imports codegen, never the reverse;
@@ -62,16 +64,22 @@ def generate_options(args: argparse.Namespace):
 
 
 def cmd_generate(args: argparse.Namespace) -> int:
-    from .render import generate  # noqa: PLC0415
     config = config_from_args(args)
-    g = generate(config, args.out, generate_options(args))
+    # Refused before numpy is even imported (the target's max_horizon); render._check_fit then
+    # refuses, before condensing, what the board or the generator's memory cannot hold.
+    check_horizon(get_target(args.target), config.mpc.horizon, config.source)
+    from .render import generate  # noqa: PLC0415
+    with progress.on_terminal():
+        g = generate(config, args.out, generate_options(args))
     print(f"mpcgen: wrote {len(g.files)} files to {g.out_dir} "
           f"(prefix {g.prefix}, target {g.target.name}, {'double' if g.double else 'float'}, "
           f"H={g.data.prob.horizon}, rho {g.data.settings.rho_input:g}/{g.data.settings.rho_state:g})")
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The full parser; with ``only`` a command name, the other commands' modules are not imported
+    (their help line stays), so `mpcgen generate` starts without loading firmware_sim."""
     parser = argparse.ArgumentParser(prog="mpcgen", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     p = sub.add_parser("generate", help="generate the static C99 solver for a robot")
@@ -82,6 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
     for name, (module, help_text) in EXTERNAL_COMMANDS.items():
         p = sub.add_parser(name, help=help_text)
         p.set_defaults(module=module, command=name)
+        if only is not None and name != only:
+            continue
         try:
             mod = importlib.import_module(module)
         except ModuleNotFoundError as err:
@@ -99,7 +109,8 @@ def _missing(module: str) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    words = sys.argv[1:] if argv is None else argv
+    parser = build_parser(only=words[0] if words and words[0] in ("generate", *EXTERNAL_COMMANDS) else None)
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)

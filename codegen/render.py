@@ -16,11 +16,11 @@ from pathlib import Path
 import jinja2
 import numpy as np
 
-from . import __version__
+from . import __version__, progress
 from .admm import AdmmData, AdmmSettings, build_admm_data
 from .condense import MpcProblem, condense, problem_from_config
 from .robot import ConfigError, RobotConfig
-from .targets import Target, get_target
+from .targets import Target, check_horizon, get_target
 from .tune import choose_rho, choose_soft_weight
 from .output import check_out_dir, write_files
 
@@ -203,7 +203,29 @@ def memory_estimate(prob: MpcProblem, double: bool, levels: int = 5) -> dict[str
             "ram_bytes": work * size + 3 * max(n, nxh) * size + STACK_BYTES_ESTIMATE}
 
 
+GENERATOR_MEMORY_LIMIT = 4 * 2**30    # bytes the generator may need (README "Limits")
+
+
+def generator_memory_estimate(prob: MpcProblem, levels: int = 5) -> int:
+    """Peak bytes of numpy and OSQP memory while generating (float64 whatever the target), from the
+    problem sizes alone: n = nu H, nxh = nx H, m = n + nxh.  The condensed QP is held throughout
+    (Gamma nxh n, Qbar nxh^2, P n^2, C m n) and, on top of it, the largest transient of a stage:
+    condensing (Rbar n^2, Gamma'Qbar n nxh), the exact OSQP reference of the rho tuning (P^-1, triu P,
+    OSQP's copies and KKT factor: 2.5 (n^2 + m n), measured at H = 250 and 400) or the ladder
+    inverses (levels n^2, rho C m n, C' rho C and the inverse 2 n^2); 100 m for the tuning set's
+    vectors; times 1.5 for what the sum misses (measured 14.7 n^2 doubles at H = 400, the estimate
+    says 21.8).  Re-measure when condense/tune change what they allocate (tests/test_robot_schema.py
+    compares it with tracemalloc)."""
+    n, nxh = prob.nu * prob.horizon, prob.nx * prob.horizon
+    m = n + nxh
+    held = nxh * n + nxh * nxh + n * n + m * n
+    transient = max(n * n + n * nxh, 2 * n * n + 2.5 * (n * n + m * n), levels * n * n + m * n + 2 * n * n)
+    return int(8 * (1.5 * (held + transient) + 100 * m))
+
+
 def _check_fit(prob: MpcProblem, target: Target, double: bool, levels: int, source: str = "") -> None:
+    """Refuse, before anything large is allocated, a solver the target cannot hold, a horizon over
+    the target's max_horizon, or one whose generation would need over GENERATOR_MEMORY_LIMIT."""
     need = memory_estimate(prob, double, levels)
     where = f"{source}: " if source else ""
     for key, have in (("flash_bytes", target.flash_bytes), ("ram_bytes", target.ram_bytes)):
@@ -213,6 +235,12 @@ def _check_fit(prob: MpcProblem, target: Target, double: bool, levels: int, sour
                 f"{where}mpc.horizon: horizon {prob.horizon} too large for target {target.name}: "
                 f"the {'double' if double else 'float'} solver needs about {need[key]} bytes of {memory}, "
                 f"the target has {have}")
+    check_horizon(target, prob.horizon, source)
+    peak = generator_memory_estimate(prob, levels)
+    if peak > GENERATOR_MEMORY_LIMIT:
+        raise ConfigError(f"{where}mpc.horizon: horizon {prob.horizon} too large to generate: the generator would "
+                          f"need about {peak / 2**30:.1f} GiB of memory, the limit is "
+                          f"{GENERATOR_MEMORY_LIMIT / 2**30:g} GiB; use a shorter horizon")
 
 
 def render_context(source_name: str, prob: MpcProblem, data: AdmmData, target: Target, double: bool,
@@ -255,11 +283,14 @@ def build(config: RobotConfig, options: GenerateOptions) -> tuple[MpcProblem, Ad
     if not _PREFIX_RE.match(options.prefix):
         raise ConfigError(f"--prefix {options.prefix}: must be a lower-case C identifier (letters, digits, _)")
     double = float_type == "double"
-    prob = problem_from_config(config)
+    prob = problem_from_config(config)          # small: the model and weights, O(H) nothing
     _check_fit(prob, target, double, config.solver.rho_levels, config.source)
-    qp = condense(prob)
-    settings, note = solver_settings(config, qp, double)
-    data = build_admm_data(prob, settings)
+    with progress.stage("condense"):
+        qp = condense(prob)
+    with progress.stage("tune (rho, soft weight)"):
+        settings, note = solver_settings(config, qp, double)
+    with progress.stage("factorise"):
+        data = build_admm_data(prob, settings)
     return prob, data, target, double, note
 
 
@@ -279,11 +310,13 @@ def write_solver(out_dir: str | Path, data: AdmmData, target: Target, double: bo
     if not _PREFIX_RE.match(prefix):
         raise ConfigError(f"--prefix {prefix}: must be a lower-case C identifier (letters, digits, _)")
     check_out_dir(out_dir)
-    ctx = render_context(source_name, prob, data, target, double, prefix, note)
     env = _environment()
     rendered = {}
-    for template, output in MANIFEST:
-        rendered[output.replace("mpc", prefix, 1)] = env.get_template(template).render(**ctx)
+    with progress.stage("render", total=len(MANIFEST)):
+        ctx = render_context(source_name, prob, data, target, double, prefix, note)
+        for template, output in MANIFEST:
+            rendered[output.replace("mpc", prefix, 1)] = env.get_template(template).render(**ctx)
+            progress.tick()
     data_name = f"{prefix}_data.c"
     context_json = {
         "generator": "mpcgen", "version": __version__, "robot": robot_name,
