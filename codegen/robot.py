@@ -1,24 +1,23 @@
 """Robot file → validated, frozen parameters.
 
 One TOML file holds the physical robot (``[robot]``), the MPC tuning (``[mpc]``) and the
-solver settings (``[solver]``).  :func:`load_robot` reads and validates it once; every
-problem is reported as a :class:`ConfigError` whose message names the file, the field and
-the reason on one line.
+solver settings (``[solver]``).  :func:`load_robot` reads and validates it once (with the
+shared helper :mod:`codegen.tomlcheck`); every problem is reported as a :class:`ConfigError`
+whose message names the file, the field and the reason on one line.  The schema is versioned
+(``schema = N`` at the top, absent = 1): see ``_SCHEMA`` and ``RETIRED`` below.
 """
 from __future__ import annotations
 
 import dataclasses
-import difflib
-import math
-import tomllib
+import sys
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
-
-class ConfigError(ValueError):
-    """Invalid robot file or settings; ``str(err)`` is a one-line message for users."""
+from .tomlcheck import (REQUIRED, ConfigError, Field, Retired, WordOr, check_names, interval, nonneg,
+                        open_interval, positive, read_table, read_toml, retire, schema_version)
 
 
 DEFAULT_ROBOT = "pruning_robot"
@@ -83,6 +82,7 @@ class RobotConfig:
     mpc: MpcSettings
     solver: SolverSettings
     source: str = field(default="<memory>", compare=False)
+    notices: tuple[str, ...] = field(default=(), compare=False)   # retired keys read (load_robot)
 
     def replace(self, section: str, **changes: Any) -> "RobotConfig":
         """A copy with fields of one section changed, validated like the file."""
@@ -90,141 +90,94 @@ class RobotConfig:
         current.update(changes)
         raw = {name: dataclasses.asdict(getattr(self, name)) for name in ("robot", "mpc", "solver")}
         raw[section] = current
+        raw["schema"] = SCHEMA_VERSION       # the fields are today's: no retired-key mapping
         return _build(raw, self.source)
 
 
 # --------------------------------------------------------------------------- schema
-# Each field: (kind, check) where kind is "float", "int", "str", ("floats", n) or a union
-# handled by the check.  Checks return an error reason or None.
+# The robot file's schema, version SCHEMA_VERSION.  A file may say `schema = N` at the top; a
+# file without it is schema 1 (every file written before versions existed).  Rules that keep
+# old files working (README "Robot file schema"):
+# - a new key gets a default (Field.default), documented in its doc string;
+# - a key that is renamed, dropped or changes meaning is listed in RETIRED with the version
+#   that retires it (bump SCHEMA_VERSION then): files of an older schema get the mapping and a
+#   one-line notice, files of the new schema read the key with its new meaning (or as unknown).
 
-def _positive(v: Any) -> str | None:
-    vals = v if isinstance(v, (list, tuple)) else [v]
-    return None if all(x > 0 for x in vals) else "must be positive"
+SCHEMA_VERSION = 1
 
+_alpha = open_interval(0.0, 2.0)
 
-def _nonneg(v: Any) -> str | None:
-    vals = v if isinstance(v, (list, tuple)) else [v]
-    return None if all(x >= 0 for x in vals) else "must be non-negative"
-
-
-def _interval(v: Any) -> str | None:
-    return None if v[0] < v[1] else f"lower bound {v[0]} is not below upper bound {v[1]}"
-
-
-def _alpha(v: float) -> str | None:
-    return None if 0 < v < 2 else "must lie in (0, 2)"
-
-
-_SCHEMA: dict[str, dict[str, tuple[Any, Any]]] = {
+_SCHEMA: dict[str, dict[str, Field]] = {
     "robot": {
-        "name": ("str", None),
-        "mass": ("float", _positive),
-        "inertia": (("floats", 3), _positive),
-        "gravity": ("float", _positive),
-        "kf": ("float", _positive),
-        "km": ("float", _nonneg),     # 0: no reaction torque, yaw unsteerable (stabilisability check)
-        "rotor_inertia": ("float", _nonneg),
-        "air_density": ("float", _nonneg),
-        "drag_coefficient": ("float", _nonneg),
-        "drag_area": ("float", _nonneg),
-        "arm_length": ("float", _positive),
-        "booster_arm": ("float", _positive),
-        "lift_force": (("floats", 2), _interval),
-        "booster_force": (("floats", 2), _interval),
+        "name": Field("str"),
+        "mass": Field("float", positive),
+        "inertia": Field(("floats", 3), positive),
+        "gravity": Field("float", positive),
+        "kf": Field("float", positive),
+        "km": Field("float", nonneg),     # 0: no reaction torque, yaw unsteerable (stabilisability check)
+        "rotor_inertia": Field("float", nonneg),
+        "air_density": Field("float", nonneg),
+        "drag_coefficient": Field("float", nonneg),
+        "drag_area": Field("float", nonneg),
+        "arm_length": Field("float", positive),
+        "booster_arm": Field("float", positive),
+        "lift_force": Field(("floats", 2), interval),
+        "booster_force": Field(("floats", 2), interval),
     },
     "mpc": {
-        "ts": ("float", _positive),
-        "horizon": ("int", _positive),
-        "angle_bound_deg": (("floats", 3), _positive),
-        "rate_bound_deg": (("floats", 3), _positive),
-        "stage_weight": (("floats", 6), None),
-        "input_weight": (("floats", 6), None),
-        "terminal_weight": ("dare|floats6", None),
+        "ts": Field("float", positive),
+        "horizon": Field("int", positive),
+        "angle_bound_deg": Field(("floats", 3), positive),
+        "rate_bound_deg": Field(("floats", 3), positive),
+        "stage_weight": Field(("floats", 6)),
+        "input_weight": Field(("floats", 6)),
+        "terminal_weight": Field(WordOr("dare", ("floats", 6)), None, "dare",
+                                 "the discrete algebraic Riccati solution (infinite-horizon cost-to-go)"),
     },
     "solver": {
-        "max_iter": ("int", _positive),
-        "eps_abs": ("float", _positive),
-        "eps_rel": ("float", _nonneg),
-        "alpha": ("float", _alpha),
-        "sigma": ("float", _positive),
-        "rho": ("auto|floats2", _positive),
-        "check_interval": ("int", _positive),
-        "eps_abs_float32": ("float", _positive),
-        "eps_rel_float32": ("float", _nonneg),
-        "rho_levels": ("int", _positive),
-        "adapt_interval": ("int", _positive),
+        "max_iter": Field("int", positive, 2000, "iteration cap"),
+        "eps_abs": Field("float", positive, 1e-7, "eq (33) absolute tolerance, double solver"),
+        "eps_rel": Field("float", nonneg, 1e-8, "eq (33) relative tolerance, double solver"),
+        "alpha": Field("float", _alpha, 1.6, "over-relaxation"),
+        "sigma": Field("float", positive, 1e-6, "proximal weight on the primal"),
+        "rho": Field(WordOr("auto", ("floats", 2)), positive, "auto", "tuned at generation"),
+        "check_interval": Field("int", positive, 1, "stopping test every iteration"),
+        "eps_abs_float32": Field("float", positive, 1e-5, "eq (33) absolute tolerance, float solver"),
+        "eps_rel_float32": Field("float", nonneg, 1e-6, "eq (33) relative tolerance, float solver"),
+        "rho_levels": Field("int", positive, 5, "rho ladder x 10^-2 ... 10^2"),
+        "adapt_interval": Field("int", positive, 25, "ladder step every 25 iterations"),
     },
 }
+
+# Retired keys, oldest first: Retired(table, key, since=the schema version that retires it,
+# replacement=key of the same table or None, reason, convert=old value -> new).  None yet in
+# schema 1.  Example (a rename in schema 2):
+#   Retired("solver", "eps_abs_f32", 2, "eps_abs_float32", "renamed"),
+RETIRED: tuple[Retired, ...] = ()
 
 _CLASSES = {"robot": RobotParams, "mpc": MpcSettings, "solver": SolverSettings}
 
 
-def _suggest(name: str, options: list[str]) -> str:
-    close = difflib.get_close_matches(name, options, n=1)
-    return f" (did you mean '{close[0]}'?)" if close else ""
+def _notify(message: str) -> None:
+    print(f"mpcgen: notice: {message}", file=sys.stderr)
 
 
-def _is_number(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
-def _coerce(where: str, kind: Any, value: Any) -> Any:
-    if kind == "str":
-        if not isinstance(value, str):
-            raise ConfigError(f"{where}: expected a string, got {type(value).__name__}")
-        return value
-    if kind == "int":
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where}: expected an integer, got {value!r}")
-        return value
-    if kind == "float":
-        if not _is_number(value):
-            raise ConfigError(f"{where}: expected a finite number, got {value!r}")
-        return float(value)
-    if isinstance(kind, tuple) and kind[0] == "floats":
-        n = kind[1]
-        if not isinstance(value, (list, tuple)) or len(value) != n or not all(_is_number(x) for x in value):
-            raise ConfigError(f"{where}: expected a list of {n} finite numbers, got {value!r}")
-        return tuple(float(x) for x in value)
-    if kind in ("dare|floats6", "auto|floats2"):
-        word, n = ("dare", 6) if kind.startswith("dare") else ("auto", 2)
-        if value == word:
-            return value
-        if isinstance(value, str):
-            raise ConfigError(f"{where}: expected \"{word}\" or a list of {n} numbers, got {value!r}")
-        return _coerce(where, ("floats", n), value)
-    raise AssertionError(kind)
-
-
-def _build(raw: dict[str, Any], source: str) -> RobotConfig:
+def _build(raw: dict[str, Any], source: str, notices: list[str] | None = None) -> RobotConfig:
     if not isinstance(raw, dict):
         raise ConfigError(f"{source}: not a TOML table")
-    for section in raw:
-        if section not in _SCHEMA:
-            raise ConfigError(f"{source}: unknown section [{section}]{_suggest(section, list(_SCHEMA))}")
+    version = schema_version(raw, SCHEMA_VERSION, source)
+    notices = [] if notices is None else notices
+    raw = retire(raw, RETIRED, version, source, notices.append)
+    check_names((k for k in raw if k != "schema"), [*_SCHEMA, "schema"], lambda k: f"{source}: unknown section [{k}]")
     built = {}
     for section, fields in _SCHEMA.items():
-        table = raw.get(section)
-        if table is None:
+        required = any(f.default is REQUIRED for f in fields.values())
+        if section not in raw and required:
             raise ConfigError(f"{source}: missing section [{section}]")
-        if not isinstance(table, dict):
-            raise ConfigError(f"{source}: [{section}] must be a table")
-        for key in table:
-            if key not in fields:
-                raise ConfigError(f"{source}: {section}.{key}: unknown key{_suggest(key, list(fields))}")
-        values = {}
-        for key, (kind, check) in fields.items():
-            where = f"{source}: {section}.{key}"
-            if key not in table:
-                raise ConfigError(f"{where}: missing")
-            value = _coerce(where, kind, table[key])
-            if check is not None and not isinstance(value, str):
-                reason = check(value)
-                if reason:
-                    raise ConfigError(f"{where}: {reason}")
-            values[key] = value
+        values = read_table(raw.get(section, {}), fields, lambda k, s=section: f"{source}: {s}.{k}",
+                            f"{source}: [{section}]")
         built[section] = _CLASSES[section](**values)
-    config = RobotConfig(source=source, **built)
+    config = RobotConfig(source=source, notices=tuple(notices), **built)
     _check_consistency(config)
     return config
 
@@ -242,14 +195,15 @@ def _check_consistency(config: RobotConfig) -> None:
         raise ConfigError(f"{src}: robot.booster_force: hover infeasible: needs 0 N from each booster, outside [{blo}, {bhi}] N")
 
 
-def load_robot(path: str | Path | None = None) -> RobotConfig:
-    """Read and validate a robot file (the shipped default when ``path`` is None)."""
+def load_robot(path: str | Path | None = None, notify: Callable[[str], None] | None = _notify) -> RobotConfig:
+    """Read and validate a robot file (the shipped default when ``path`` is None).  Notices (a
+    retired key read as its replacement) go to ``notify`` (default: one line each on stderr;
+    None: silent) and stay in ``config.notices``."""
     p = Path(path) if path is not None else default_robot_path()
     shown = str(path) if path is not None else p.name
-    if not p.is_file():
-        raise ConfigError(f"{shown}: robot file not found")
-    try:
-        raw = tomllib.loads(p.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
-        raise ConfigError(f"{shown}: not valid TOML: {err}") from None
-    return _build(raw, shown)
+    raw = read_toml(p, shown, "robot file")
+    config = _build(raw, shown)
+    if notify is not None:
+        for message in config.notices:
+            notify(message)
+    return config
