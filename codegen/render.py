@@ -214,7 +214,7 @@ def generator_memory_estimate(prob: MpcProblem, levels: int = 5) -> int:
     OSQP's copies and KKT factor: 2.5 (n^2 + m n), measured at H = 250 and 400) or the ladder
     inverses (levels n^2, rho C m n, C' rho C and the inverse 2 n^2); 100 m for the tuning set's
     vectors; times 1.5 for what the sum misses (measured 14.7 n^2 doubles at H = 400, the estimate
-    says 21.8).  Re-measure when condense/tune change what they allocate (tests/test_robot_schema.py
+    says 21.8).  Re-measure when condense/tune change what they allocate (tests/test_generator_errors.py
     compares it with tracemalloc)."""
     n, nxh = prob.nu * prob.horizon, prob.nx * prob.horizon
     m = n + nxh

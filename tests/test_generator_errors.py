@@ -18,7 +18,7 @@ import pytest
 
 from codegen.cli import main
 from codegen.condense import build_problem, problem_from_config
-from codegen.render import memory_estimate
+from codegen.render import GENERATOR_MEMORY_LIMIT, GenerateOptions, build, generator_memory_estimate, memory_estimate
 from codegen.robot import ConfigError, default_robot_path, load_robot
 from codegen.targets import get_target
 
@@ -101,6 +101,12 @@ CASES = [
     ("horizon_too_large_for_target", edited(horizon="2000"), ["--target", "cortex-m4f"],
      ["bad.toml", "mpc.horizon", "horizon 2000 too large for target cortex-m4f", "solver needs about",
       "the target has"]),
+    ("horizon_over_host_maximum", None, ["--horizon", "20000"],
+     ["pruning_robot.toml: mpc.horizon: horizon 20000 above the maximum 1000 of target host",
+      "codegen/targets.toml max_horizon"]),
+    ("generation_needs_too_much_memory", None, ["--horizon", "900"],
+     ["pruning_robot.toml: mpc.horizon: horizon 900 too large to generate: the generator would need about 4.7 GiB",
+      "the limit is 4 GiB"]),
     ("weights_overflow_float32", edited(terminal_weight="[1e27, 1e27, 1e27, 1.0, 1.0, 1.0]"), ["--float", "float"],
      ["bad.toml", "mpc.terminal_weight", "too large for a float solver", "--float double"]),
     ("target_unknown", None, ["--target", "cortex-m5"],
@@ -242,3 +248,61 @@ def test_tiny_reaction_torque_is_still_stabilisable():
     config = load_robot()
     weak = config.replace("robot", km=config.robot.km * 1e-2)
     assert problem_from_config(weak).nx == 6
+
+
+# --------------------------------------------------------------------------- limits (README "Limits")
+
+def test_host_maximum_is_refused_before_numpy_is_imported(tmp_path):
+    """What makes `mpcgen generate --horizon 20000` answer at once: the refusal needs only the
+    robot file and targets.toml, so numpy, scipy and firmware_sim are never imported (their import
+    alone is most of a second on this machine)."""
+    code = ("import sys; from codegen.cli import main; rc = main(sys.argv[1:]); "
+            "print(sorted(m for m in ('numpy', 'scipy', 'firmware_sim') if m in sys.modules)); sys.exit(rc)")
+    out = tmp_path / "D"
+    done = subprocess.run([sys.executable, "-c", code, "generate", "--horizon", "20000", "--out", str(out)],
+                          capture_output=True, text=True)
+    assert done.returncode == 2, done
+    assert done.stdout.strip() == "[]", done.stdout
+    assert done.stderr.strip().splitlines() == [
+        "mpcgen: error: pruning_robot.toml: mpc.horizon: horizon 20000 above the maximum 1000 of target host "
+        "(codegen/targets.toml max_horizon)"]
+    assert not out.exists()
+
+
+def test_memory_refusal_is_exactly_at_the_limit(monkeypatch):
+    """The refusal follows the estimate: the largest horizon under the limit is accepted by the
+    fit check, the next one refused (the check is the limit, not a horizon threshold)."""
+    import codegen.render as render  # noqa: PLC0415
+    config = load_robot()
+    host = get_target("host")
+    sizes = {H: generator_memory_estimate(problem_from_config(config.replace("mpc", horizon=H))) for H in range(20, 1001, 20)}
+    last_ok = max(H for H, b in sizes.items() if b <= GENERATOR_MEMORY_LIMIT)
+    for H, refused in ((last_ok, False), (last_ok + 20, True)):
+        prob = problem_from_config(config.replace("mpc", horizon=H))
+        if refused:
+            with pytest.raises(ConfigError, match=f"horizon {H} too large to generate"):
+                render._check_fit(prob, host, True, 5)
+        else:
+            render._check_fit(prob, host, True, 5)
+    monkeypatch.setattr(render, "GENERATOR_MEMORY_LIMIT", sizes[100] - 1)
+    with pytest.raises(ConfigError, match="horizon 100 too large to generate"):
+        render._check_fit(problem_from_config(config.replace("mpc", horizon=100)), host, True, 5)
+
+
+def test_generator_memory_estimate_bounds_the_measured_peak():
+    """generator_memory_estimate is an upper bound of what build() (condense, tune, factorise)
+    allocates through numpy, measured with tracemalloc, and not so loose that it refuses horizons
+    that would fit (at most 3x).  Fails when condense/tune change what they allocate: re-derive
+    the estimate then.  (OSQP's own C allocations are not traced; the estimate's 1.5 margin
+    covers them, measured with the RSS at H = 250 and 400.)"""
+    import tracemalloc  # noqa: PLC0415
+    config = load_robot().replace("mpc", horizon=20)
+    prob = problem_from_config(config)
+    tracemalloc.start()
+    try:
+        build(config, GenerateOptions(float_type="double"))
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    estimate = generator_memory_estimate(prob, config.solver.rho_levels)
+    assert peak <= estimate <= 3 * peak, (peak, estimate)
