@@ -63,8 +63,8 @@ def schema_version(raw: Mapping, current: int, source: str, key: str = "schema")
     if isinstance(v, bool) or not isinstance(v, int) or v < 1:
         raise ConfigError(f"{source}: {key}: expected a whole number >= 1, got {v!r}")
     if v > current:
-        raise ConfigError(f"{source}: {key}: file written for schema {v}, this mpcgen reads schema 1 to "
-                          f"{current}; upgrade mpcgen")
+        raise ConfigError(f"{source}: {key}: file written for schema {v}, this mpcgen reads schema {current} "
+                          "and older; upgrade mpcgen")
     return v
 
 

@@ -62,8 +62,8 @@ def test_explicit_schema_version_reads_the_same(tmp_path):
 
 
 @pytest.mark.parametrize("value, fragment", [
-    (str(SCHEMA_VERSION + 1), f"file written for schema {SCHEMA_VERSION + 1}, this mpcgen reads schema 1 to "
-                              f"{SCHEMA_VERSION}; upgrade mpcgen"),
+    (str(SCHEMA_VERSION + 1), f"schema: file written for schema {SCHEMA_VERSION + 1}, this mpcgen reads schema "
+                              f"{SCHEMA_VERSION} and older; upgrade mpcgen"),
     ("0", "schema: expected a whole number >= 1, got 0"),
     ('"1"', "schema: expected a whole number >= 1, got '1'"),
     ("true", "schema: expected a whole number >= 1, got True"),
@@ -114,61 +114,63 @@ def test_readme_lists_every_optional_key_with_its_default():
 
 @pytest.fixture
 def schema2(monkeypatch):
-    """A future schema 2 that renames solver.max_iter (to max_iterations, in hundreds: a
-    conversion) and drops solver.sigma (now fitted): the mechanism later changes will use."""
-    fields = dict(robot_module._SCHEMA["solver"])
-    fields["max_iterations"] = fields.pop("max_iter")
-    monkeypatch.setattr(robot_module, "_SCHEMA", {**robot_module._SCHEMA, "solver": fields})
+    """A future schema 2, as a later change would write it: schema 1's (hypothetical)
+    solver.iteration_cap, in hundreds, became solver.max_iter (a rename with a conversion), and
+    solver.sigma changed meaning (a schema-1 value is dropped, the default used)."""
     monkeypatch.setattr(robot_module, "SCHEMA_VERSION", 2)
     monkeypatch.setattr(robot_module, "RETIRED", (
-        Retired("solver", "max_iter", 2, "max_iterations", "renamed", convert=lambda v: v * 2),
+        Retired("solver", "iteration_cap", 2, "max_iter", "renamed", convert=lambda v: 100 * v),
         Retired("solver", "sigma", 2, None, "the generator fits it"),
     ))
-    real = robot_module._CLASSES["solver"]
 
-    def solver(max_iterations, **rest):
-        return real(max_iter=max_iterations, **rest)
-    monkeypatch.setitem(robot_module._CLASSES, "solver", solver)
+
+def _schema1_with_iteration_cap(horizon: str = "20") -> str:
+    text = SCHEMA1.read_text().replace("max_iter = 2000", "iteration_cap = 30")
+    return text.replace("horizon = 20 ", f"horizon = {horizon} ")
 
 
 def test_retired_keys_in_an_old_file_are_mapped_with_one_notice_each(schema2, tmp_path, capsys):
-    path = _write(tmp_path, SCHEMA1.read_text())
+    path = _write(tmp_path, _schema1_with_iteration_cap())
     config = load_robot(path)
-    assert config.solver.max_iter == 2 * 2000                    # converted
+    assert config.solver.max_iter == 3000                         # converted
     assert config.solver.sigma == robot_module._SCHEMA["solver"]["sigma"].default
     err = capsys.readouterr().err.splitlines()
     assert err == [
-        f"mpcgen: notice: {path}: solver.max_iter: retired in schema 2, read as solver.max_iterations: renamed",
+        f"mpcgen: notice: {path}: solver.iteration_cap: retired in schema 2, read as solver.max_iter: renamed",
         f"mpcgen: notice: {path}: solver.sigma: retired in schema 2, ignored: the generator fits it",
     ]
     assert config.notices == tuple(line.removeprefix("mpcgen: notice: ") for line in err)
     # replace() rebuilds from today's fields: no mapping applied twice, no notice
-    assert config.replace("mpc", horizon=10).solver.max_iter == 2 * 2000
+    assert config.replace("mpc", horizon=10).solver.max_iter == 3000
     assert capsys.readouterr().err == ""
+    assert load_robot(path, notify=None).notices == config.notices and capsys.readouterr().err == ""
 
 
-def test_retired_key_in_a_new_file_is_unknown(schema2, tmp_path):
-    text = "schema = 2\n" + SCHEMA1.read_text()
-    with pytest.raises(ConfigError, match=r"solver.max_iter: unknown key \(did you mean 'max_iterations'\?\)"):
-        load_robot(_write(tmp_path, text))
+def test_retired_key_in_a_new_file_is_read_with_the_new_schema(schema2, tmp_path, capsys):
+    """In a schema-2 file the old name is unknown and the key of new meaning is read as written."""
+    with pytest.raises(ConfigError, match=r"solver.iteration_cap: unknown key"):
+        load_robot(_write(tmp_path, "schema = 2\n" + _schema1_with_iteration_cap()))
+    config = load_robot(_write(tmp_path, "schema = 2\n" + SCHEMA1.read_text().replace("sigma = 1e-6", "sigma = 3e-6")))
+    assert config.solver.sigma == 3e-6 and capsys.readouterr().err == ""
 
 
 def test_retired_key_and_its_replacement_together_is_refused(schema2, tmp_path):
-    text = SCHEMA1.read_text().replace("[solver]\n", "[solver]\nmax_iterations = 100\n")
-    with pytest.raises(ConfigError, match=r"solver.max_iter: retired in schema 2 for solver.max_iterations, "
+    text = _schema1_with_iteration_cap().replace("[solver]\n", "[solver]\nmax_iter = 100\n")
+    with pytest.raises(ConfigError, match=r"solver.iteration_cap: retired in schema 2 for solver.max_iter, "
                                           r"which the file also sets"):
         load_robot(_write(tmp_path, text))
 
 
 def test_notice_reaches_the_cli_user_once(schema2, tmp_path, capsys):
     """Through `mpcgen generate`: one notice line per retired key on stderr, nothing else there."""
-    text = SCHEMA1.read_text().replace('rho = "auto"', "rho = [0.1, 30.0]").replace("horizon = 20", "horizon = 3")
-    text = text.replace("sigma = 1e-6 ", "")          # only max_iter retired here
+    text = _schema1_with_iteration_cap("3").replace('rho = "auto"', "rho = [0.1, 30.0]")
+    text = re.sub(r"^sigma = .*\n", "", text, flags=re.M)      # only iteration_cap retired here
     path = _write(tmp_path, text)
     assert main(["generate", "--robot", str(path), "--out", str(tmp_path / "out")]) == 0
     err = capsys.readouterr().err.splitlines()
-    assert err == [f"mpcgen: notice: {path}: solver.max_iter: retired in schema 2, read as solver.max_iterations: "
+    assert err == [f"mpcgen: notice: {path}: solver.iteration_cap: retired in schema 2, read as solver.max_iter: "
                    "renamed"]
+    assert "#define MPC_MAX_ITER 3000" in (tmp_path / "out" / "mpc_config.h").read_text()
 
 
 def test_config_dataclass_fields_match_the_schema():
