@@ -12,12 +12,14 @@ Library code marks its stages; whoever owns the terminal decides whether they ar
 By default nothing is shown (library callers and tests stay quiet, and the calls cost a
 function call).  The CLI wraps a command in :func:`on_terminal`, which draws tqdm bars on
 stderr only when stderr is a terminal: in a pipe, a log or CI nothing is printed.  Stages
-nest (a bar per open stage); ``total=None`` shows a counter and the elapsed time, refreshed
-twice a second even when the stage never ticks.  A bar disappears when its stage ends.
+nest (a bar per open stage); ``total=None`` shows the elapsed time, refreshed twice a second
+even when the stage never ticks.  A bar disappears when its stage ends.
 """
 from __future__ import annotations
 
 import contextlib
+import io
+import os
 import sys
 import threading
 from collections.abc import Iterator
@@ -46,8 +48,11 @@ class _Bars:
 
     def open(self, name: str, total: int | None) -> None:
         with self._lock:
+            width, height = _size(self._stream)   # a terminal that reports no size: 80 x 24
             bar = self._tqdm(desc=f"mpcgen: {name}", total=total, file=self._stream, leave=False,
-                             position=len(self._bars), dynamic_ncols=True, mininterval=0.2)
+                             position=len(self._bars), dynamic_ncols=width > 0, ncols=width or 80,
+                             nrows=height or 24, mininterval=0.2,
+                             bar_format=None if total is not None else "{desc}: {elapsed}")
             self._bars.append(bar)
         if self._timer is None:
             self._stop.clear()
@@ -73,6 +78,14 @@ class _Bars:
             with self._lock:
                 for bar in self._bars:
                     bar.refresh()
+
+
+def _size(stream: IO[str]) -> tuple[int, int]:
+    try:
+        size = os.get_terminal_size(stream.fileno())
+        return size.columns, size.lines
+    except (AttributeError, OSError, ValueError, io.UnsupportedOperation):
+        return 0, 0
 
 
 _reporter: _Quiet | _Bars = _Quiet()
