@@ -12,8 +12,8 @@ field and the reason; the CLI prints it as ``mpcgen: error: …`` and exits 2.  
 - :func:`read_table` — a table against ``{key: Field(kind, check, default)}``: unknown keys,
   missing required keys, types (:func:`coerce`), finite numbers, ranges, defaults;
 - typed getters (:func:`get_str`, :func:`get_int`, :func:`get_float`, :func:`get_floats`) and
-  range checks (:func:`positive`, :func:`nonneg`, :func:`interval`, :func:`open_interval`,
-  :func:`at_least`) that return a reason or None.
+  range checks (:func:`positive`, :func:`nonneg`, :func:`interval`, :func:`ordered`,
+  :func:`open_interval`, :func:`at_least`) that return a reason or None.
 
 Only the standard library: reading a file must not wait for numpy.
 """
@@ -179,10 +179,15 @@ def coerce(where: str, kind: Any, value: Any) -> Any:
         if value == kind.word:
             return value
         if isinstance(value, str):
-            n = kind.kind[1] if isinstance(kind.kind, tuple) else None
-            raise ConfigError(f"{where}: expected \"{kind.word}\" or a list of {n} numbers, got {value!r}")
+            raise ConfigError(f"{where}: expected \"{kind.word}\" or {_describe(kind.kind)}, got {value!r}")
         return coerce(where, kind.kind, value)
     raise AssertionError(f"unknown kind {kind!r}")
+
+
+def _describe(kind: Any) -> str:
+    if isinstance(kind, tuple):
+        return f"a list of {kind[1]} numbers"
+    return {"int": "an integer", "float": "a finite number", "str": "a string"}[kind]
 
 
 def _values(v: Any) -> list:
@@ -200,6 +205,11 @@ def nonneg(v: Any) -> str | None:
 def interval(v: Any) -> str | None:
     """A [low, high] pair with low < high."""
     return None if v[0] < v[1] else f"lower bound {v[0]} is not below upper bound {v[1]}"
+
+
+def ordered(v: Any) -> str | None:
+    """A [low, high] pair with low <= high (a range that may be a single value)."""
+    return None if v[0] <= v[1] else f"low {v[0]:g} is above high {v[1]:g}"
 
 
 def open_interval(lo: float, hi: float) -> Callable[[Any], str | None]:

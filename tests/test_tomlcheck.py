@@ -19,7 +19,7 @@ import pytest
 
 from codegen import progress
 from codegen.tomlcheck import (ConfigError, Field, Retired, WordOr, at_least, check_names, coerce, get_floats,
-                               get_str, interval, open_interval, positive, read_table, read_toml, retire,
+                               get_str, interval, open_interval, ordered, positive, read_table, read_toml, retire,
                                schema_version)
 
 FIELDS = {
@@ -74,6 +74,13 @@ def test_getters_cover_the_campaign_kinds():
     with pytest.raises(ConfigError, match="^w: expected a non-empty string$"):
         get_str("w", "", nonempty=True)
     assert coerce("w", ("floats", 3), [1, 2, 3]) == (1.0, 2.0, 3.0)
+    assert ordered((2.0, 2.0)) is None and ordered((3.0, 2.0)) == "low 3 is above high 2"
+    cap = WordOr("cap", "int")                          # [pass] max_iterations = "cap" or a number
+    assert coerce("w", cap, "cap") == "cap" and coerce("w", cap, 40) == 40
+    with pytest.raises(ConfigError, match="^w: expected \"cap\" or an integer, got 'lots'$"):
+        coerce("w", cap, "lots")
+    with pytest.raises(ConfigError, match="^w: expected an integer, got 2.5$"):
+        coerce("w", cap, 2.5)
 
 
 def test_check_names_suggests_or_lists():
