@@ -55,8 +55,8 @@ def _summary_line(m: dict) -> str:
     its = m["iterations"]
     return (f"{m['scenario']}: {m['steps']} steps, RMS error roll/pitch/yaw "
             f"{r['roll']:.3f}/{r['pitch']:.3f}/{r['yaw']:.3f} deg, iterations max {its['max']} "
-            f"median {its['median']:g}, solve {m['solve_time_us']['median']:.1f} us median "
-            f"(p99 {m['solve_time_us']['p99']:.1f}), OSQP diff {m['osqp_max_abs_diff'] if m['osqp_max_abs_diff'] is not None else 'n/a'} N, "
+            f"median {its['median']:g}, solver call {m['solver_call_us']['median']:.1f} us median "
+            f"(p99 {m['solver_call_us']['p99']:.1f}), flight {m['flight_s']:.2f} s, OSQP diff {m['osqp_max_abs_diff'] if m['osqp_max_abs_diff'] is not None else 'n/a'} N, "
             f"bound violation {m['input_bound_violation']:g} N, statuses {m['status_counts']}")
 
 

@@ -27,7 +27,7 @@ def test_simulate_reports_the_closed_loop(tmp_path):
     assert m["input_bound_violation"] == 0.0
     assert m["osqp_max_abs_diff"] <= 1e-2
     assert m["iterations"]["max"] >= m["iterations"]["median"] >= 0
-    assert m["solve_time_us"]["p99"] >= m["solve_time_us"]["median"] > 0
+    assert m["solver_call_us"]["p99"] >= m["solver_call_us"]["median"] > 0
 
 
 def test_check_against_osqp(tmp_path):

@@ -47,8 +47,8 @@ def test_report_json_schema(reported):
             assert all(isinstance(v, float) and v >= 0 for v in s[group].values())
         assert {"max_first_0_5s", "median_after_0_5s", "max"} <= set(s["iterations"])
         assert isinstance(s["iterations"]["max_first_0_5s"], int) and isinstance(s["iterations"]["max"], int)
-        assert set(s["solve_time_us"]) == {"median", "p99", "max"}
-        assert 0 < s["solve_time_us"]["median"] <= s["solve_time_us"]["p99"] <= s["solve_time_us"]["max"]
+        assert set(s["solver_call_us"]) == {"median", "p99", "max"}
+        assert 0 < s["solver_call_us"]["median"] <= s["solver_call_us"]["p99"] <= s["solver_call_us"]["max"]
         assert isinstance(s["osqp_max_abs_diff"], float)
         assert s["input_bound_violation"] == 0.0
         assert all(isinstance(k, str) and isinstance(v, int) for k, v in s["status_counts"].items())

@@ -263,7 +263,7 @@ def solve_time(runs: Mapping[str, object], path: Path) -> Path:
     fig, axes = _grid(plt, len(runs))
     for axis, (name, run) in zip(axes, runs.items()):
         t, a = _arrays(run)
-        st, its = a["solve_time_us"], a["iterations"]
+        st, its = a["solver_call_us"], a["iterations"]
         e = its == 0
         axis.plot(t[e], st[e], ".", color="0.55", markersize=2.5, label="exact path (0 it.)")
         axis.plot(t[~e], st[~e], "x", color="tab:blue", markersize=4, label="ADMM")

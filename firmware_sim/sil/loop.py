@@ -2,6 +2,7 @@
 also solved by OSQP (eps 1e-9, polished) and the two input sequences are compared."""
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -20,6 +21,14 @@ from firmware_sim.sil.scenarios import Scenario
 
 DIVERGED_TILT_DEG = 80.0
 DIVERGED_YAW_ERROR_DEG = 90.0
+# Per-step wall times (µs) in the metrics, {median, p99, max} over the flight, with `flight_s` the
+# whole flight's wall time: machine-dependent, never in a campaign's rows.
+#   solver_call_us  one CompiledSolver.solve call from Python: the C solve plus the cffi call,
+#                   the numpy argument conversion and the result copy (the C alone: mpcgen bench)
+#   plant_step_us   one Plant.step (RK4 over the nonlinear plant, 4 sub-steps)
+#   loop_glue_us    the rest of the step's Python: measurement, reference, bookkeeping (the OSQP
+#                   cross-check excluded)
+WALL_CLOCK_US = ("solver_call_us", "plant_step_us", "loop_glue_us")
 
 
 _quiet_stdout = quiet_stdout  # used by tests
@@ -68,7 +77,9 @@ class Trajectory:
     u: list[np.ndarray] = field(default_factory=list)        # command applied
     status: list[str] = field(default_factory=list)
     iterations: list[int] = field(default_factory=list)
-    solve_time_us: list[float] = field(default_factory=list)
+    solver_call_us: list[float] = field(default_factory=list)  # wall time of CompiledSolver.solve from Python
+    plant_step_us: list[float] = field(default_factory=list)   # wall time of Plant.step
+    loop_glue_us: list[float] = field(default_factory=list)    # the rest of the step's Python (no OSQP)
     objective: list[float] = field(default_factory=list)
     osqp_diff: list[float] = field(default_factory=list)     # NaN where not compared
     osqp_status: list[str] = field(default_factory=list)
@@ -76,10 +87,12 @@ class Trajectory:
     position: list[np.ndarray] = field(default_factory=list)
     cost_trace: list[np.ndarray] = field(default_factory=list)
     diverged: bool = False
+    flight_s: float = 0.0                                    # wall time of the steps (OSQP setup aside)
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {k: np.asarray(getattr(self, k)) for k in
-                ("t", "x", "ref", "u", "iterations", "solve_time_us", "objective", "osqp_diff", "disturbance", "position")}
+                ("t", "x", "ref", "u", "iterations", "solver_call_us", "plant_step_us", "loop_glue_us", "objective",
+                 "osqp_diff", "disturbance", "position")}
 
 
 @dataclass(frozen=True)
@@ -94,61 +107,79 @@ class Sensing:
 
 def run_closed_loop(solver: CompiledSolver, prob: MpcProblem, robot: RobotParams, scen: Scenario,
                     *, cross_check: bool = True, trace: bool = False, seconds: float | None = None,
-                    sensing: Sensing = Sensing(), progress=None) -> Trajectory:
+                    sensing: Sensing = Sensing(), progress=None, plant_model=Plant) -> Trajectory:
     """Fly ``scen`` with the generated solver in the loop (starts from ``reset``).
 
-    The metrics use the true attitude; the controller gets it through ``sensing``."""
+    The metrics use the true attitude; the controller gets it through ``sensing``.
+    ``plant_model(robot, variation)`` builds the plant (the fast Plant; tests pass the reference).
+    The references of the whole flight and the sensor noise are computed before the first step
+    (the same numbers as step by step: numpy draws and evaluates them in the same order)."""
     if solver.horizon != prob.horizon or solver.nx != prob.nx:
         raise ValueError("the compiled solver and the problem disagree on dimensions")
     solver.reset()
-    plant = Plant(robot, scen.plant)
+    plant = plant_model(robot, scen.plant)
     plant.state = initial_state(scen.x0_deg)
     oracle = OsqpOracle(condense(prob)) if cross_check else None
     ts, H = prob.ts, prob.horizon
     steps = int(round((scen.seconds if seconds is None else seconds) / ts))
     traj = Trajectory(scenario=scen.name, ts=ts)
-    noise_rng = np.random.default_rng(sensing.seed)
+    t_grid = np.arange(steps) * ts
+    horizons = scen.reference.at((t_grid[:, None] + ts * np.arange(1, H + 1)).ravel()).reshape(steps, H, 6)
+    ref_now = scen.reference.at(t_grid)
     noise_std = np.array([sensing.angle_noise_std] * 3 + [sensing.rate_noise_std] * 3)
+    noise = noise_std * np.random.default_rng(sensing.seed).standard_normal((steps, 6)) if noise_std.any() else None
     history: list[np.ndarray] = []
+    max_tilt, max_yaw_err = math.radians(DIVERGED_TILT_DEG), DIVERGED_YAW_ERROR_DEG
+    clock = time.perf_counter
+    flight_start = clock()
+    x = plant.attitude()
     for k in range(steps):
+        step_start = clock()
         t = k * ts
-        x = plant.attitude()
-        measured = x + noise_std * noise_rng.standard_normal(6) if noise_std.any() else x
+        measured = x + noise[k] if noise is not None else x
         history.append(measured)
         measured = history[max(0, len(history) - 1 - sensing.delay_steps)]
-        r = scen.reference.horizon(t, ts, H)
-        start = time.perf_counter()
+        r = horizons[k]
+        call_start = clock()
         out = solver.solve(measured, r, trace=trace)
-        elapsed = (time.perf_counter() - start) * 1e6
+        call_us = (clock() - call_start) * 1e6
         u, info = out[0], out[1]
-        diff, ostatus = float("nan"), "skipped"
+        diff, ostatus, oracle_us = float("nan"), "skipped", 0.0
         if oracle is not None:
+            oracle_start = clock()
             U_ref, ostatus, _ = oracle.solve(measured - prob.x_trim, r - prob.x_trim)
             if U_ref is not None and info.status == 0:
                 diff = float(np.abs(solver.input_sequence() - prob.u_trim - U_ref).max())
+            oracle_us = (clock() - oracle_start) * 1e6
         traj.t.append(t)
         traj.x.append(x)
-        traj.ref.append(scen.reference.at(t)[0])
+        traj.ref.append(ref_now[k])
         traj.u.append(u)
         traj.status.append(info.status_name)
         traj.iterations.append(info.iterations)
-        traj.solve_time_us.append(elapsed)
+        traj.solver_call_us.append(call_us)
         traj.objective.append(info.objective)
         traj.osqp_diff.append(diff)
         traj.osqp_status.append(ostatus)
         traj.disturbance.append(scen.disturbance(t, plant.state)[0])
-        traj.position.append(plant.state[:3].copy())
+        traj.position.append(plant.position())
         if trace:
             traj.cost_trace.append(out[2])
+        plant_start = clock()
         plant.step(t, u, ts, scen.disturbance)
-        att = np.rad2deg(plant.attitude())
-        yaw_err = abs(att[2] - np.rad2deg(scen.reference.at(t + ts)[0, 2]))
-        if abs(att[0]) > DIVERGED_TILT_DEG or abs(att[1]) > DIVERGED_TILT_DEG or yaw_err > DIVERGED_YAW_ERROR_DEG \
-                or not np.all(np.isfinite(att)):
+        plant_us = (clock() - plant_start) * 1e6
+        x = plant.attitude()
+        roll, pitch, yaw = float(x[0]), float(x[1]), float(x[2])
+        yaw_err = abs(math.degrees(yaw) - math.degrees(horizons[k, 0, 2]))
+        if abs(roll) > max_tilt or abs(pitch) > max_tilt or yaw_err > max_yaw_err or not np.all(np.isfinite(x)):
             traj.diverged = True
+        traj.plant_step_us.append(plant_us)
+        traj.loop_glue_us.append((clock() - step_start) * 1e6 - call_us - plant_us - oracle_us)
+        if traj.diverged:
             break
         if progress is not None:
             progress(1)
+    traj.flight_s = clock() - flight_start
     return traj
 
 
@@ -171,7 +202,6 @@ def metrics(traj: Trajectory, prob: MpcProblem) -> dict:
     violation = float(np.max(np.maximum(np.maximum(lo - u, u - hi), 0.0))) if len(u) else 0.0
     its = a["iterations"]
     early = t < 0.5 - 1e-9
-    med, p99, mxt = _stats(a["solve_time_us"])
     counts: dict[str, int] = {}
     for s, o in zip(traj.status, traj.osqp_status):
         counts[s] = counts.get(s, 0) + 1
@@ -195,7 +225,8 @@ def metrics(traj: Trajectory, prob: MpcProblem) -> dict:
             "max_first_0_5s": int(its[early].max()) if early.any() else 0,
             "median_after_0_5s": float(np.median(its[~early])) if (~early).any() else 0.0,
         },
-        "solve_time_us": {"median": med, "p99": p99, "max": mxt},
+        "flight_s": traj.flight_s,
+        **{key: dict(zip(("median", "p99", "max"), _stats(a[key]))) for key in WALL_CLOCK_US},
         "osqp_max_abs_diff": float(compared.max()) if compared.size else None,
         "osqp_compared_steps": int(compared.size),
         "input_bound_violation": violation,

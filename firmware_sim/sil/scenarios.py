@@ -1,6 +1,7 @@
 """Scenarios (the paper's experiments) as data: scenarios.toml, loaded into frozen dataclasses."""
 from __future__ import annotations
 
+import math
 import tomllib
 from dataclasses import dataclass, field, replace
 from importlib import resources
@@ -48,10 +49,16 @@ class Saw:
     frequency_hz: float
 
     def force(self, t: float) -> np.ndarray:
+        return np.array(self.force_components(t))
+
+    def force_components(self, t: float) -> tuple[float, float, float]:
+        """The body-frame force at time t as three floats (zero outside [start, stop))."""
         if not self.start <= t < self.stop:
-            return np.zeros(3)
-        d = np.asarray(self.direction, dtype=float)
-        return d / np.linalg.norm(d) * (self.steady + self.amplitude * np.sin(2 * np.pi * self.frequency_hz * t))
+            return 0.0, 0.0, 0.0
+        dx, dy, dz = self.direction
+        k = (self.steady + self.amplitude * math.sin(2 * math.pi * self.frequency_hz * t)) \
+            / math.sqrt(dx * dx + dy * dy + dz * dz)
+        return dx * k, dy * k, dz * k
 
 
 @dataclass(frozen=True)
@@ -66,16 +73,18 @@ class Scenario:
     x0_deg: tuple[float, ...] = (0.0,) * 6   # initial [φ, θ, ψ] deg and their rates deg/s
 
     def disturbance(self, t: float, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Body-frame (torque N m, force N) at time t: pulses plus the saw's r × F."""
-        torque = np.zeros(3)
+        """Body-frame (torque N m, force N) at time t: pulses plus the saw's r × F.  Scalar
+        arithmetic: the plant samples it 4 times a control step."""
+        tx = ty = tz = 0.0
         for p in self.pulses:
             if p.start <= t < p.stop:
-                torque += np.asarray(p.torque)
-        force = np.zeros(3)
+                tx, ty, tz = tx + p.torque[0], ty + p.torque[1], tz + p.torque[2]
+        fx = fy = fz = 0.0
         if self.saw is not None:
-            force = self.saw.force(t)
-            torque += np.cross(np.asarray(self.saw.position), force)
-        return torque, force
+            fx, fy, fz = self.saw.force_components(t)
+            rx, ry, rz = self.saw.position
+            tx, ty, tz = tx + (ry * fz - rz * fy), ty + (rz * fx - rx * fz), tz + (rx * fy - ry * fx)
+        return np.array((tx, ty, tz)), np.array((fx, fy, fz))
 
 
 def _tuple(v):
