@@ -22,7 +22,7 @@ EXTERNAL_COMMANDS = {
     "report": ("firmware_sim.report.run", "reproduce the paper's experiments: figures, report.json, report.md"),
     "pil": ("firmware_sim.pil.runner", "cross-compile and run the solver on an emulated Cortex-M (QEMU)"),
     "bench": ("firmware_sim.bench.run", "benchmark the generated solver against OSQP, OSQP codegen and DAQP"),
-    "campaign": ("firmware_sim.campaign.run", "Monte Carlo robustness campaign on Dask"),
+    "campaign": ("firmware_sim.campaign.command", "Monte Carlo robustness campaign on Dask"),
 }
 
 

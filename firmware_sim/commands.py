@@ -66,7 +66,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     if args.campaign is not None or args.sample is not None:
         if args.campaign is None or args.sample is None:
             raise ConfigError("--campaign and --sample go together")
-        from firmware_sim.campaign.run import replay  # noqa: PLC0415
+        from firmware_sim.campaign.replay import replay  # noqa: PLC0415
         return replay(args)
     if not args.seconds > 0:
         raise ConfigError(f"--seconds {args.seconds}: must be positive")
