@@ -22,7 +22,8 @@ from scipy.stats import binomtest
 
 from codegen.cli import main
 from codegen.robot import ConfigError, load_robot
-from firmware_sim.campaign import run as cp
+from firmware_sim.campaign import aggregate, cluster, draws, sample, spec as campaign_spec, store
+from firmware_sim.campaign.spec import AXES, load_campaign, parse_campaign
 
 SECONDS = "2.5"
 SEED = 11
@@ -52,10 +53,9 @@ def _run(args: list[str]) -> int:
 
 
 @pytest.fixture(scope="module")
-def local_campaign(tmp_path_factory, campaign_toml, config, generated):
-    """20 samples on a LocalCluster of 2 single-threaded workers, through the CLI.  The session's
-    generated folder (same robot, double) saves generating the nominal C once more."""
-    cp.nominal_controller(config, "double", folder=generated.out_dir)
+def local_campaign(tmp_path_factory, campaign_toml, config):
+    """20 samples on a LocalCluster of 2 single-threaded workers, through the CLI."""
+    sample.nominal_controller(config, "double")     # generated once per test process, reused by every run
     out = tmp_path_factory.mktemp("campaign") / "c20"
     assert _run(["--samples", "20", "--workers", "2", "--campaign-toml", str(campaign_toml), "--out", str(out)]) == 0
     return out, json.loads((out / "campaign.json").read_text())
@@ -66,17 +66,38 @@ def _metrics_by_index(rows):
 
 
 # --------------------------------------------------------------------------- no cluster
-def test_shipped_ranges_are_the_issue_s():
-    spec = cp.load_campaign()
-    d = dict(spec.draws)
-    assert all((d[f"inertia_scale_{a}"].low, d[f"inertia_scale_{a}"].high) == (0.7, 1.3) for a in "xyz")
-    assert (d["mass_scale"].low, d["mass_scale"].high) == (0.9, 1.1)
-    assert all((d[f"thrust_scale_{i}"].low, d[f"thrust_scale_{i}"].high) == (0.9, 1.1) for i in range(1, 7))
-    assert (d["rotor_lag_s"].low, d["rotor_lag_s"].high) == (0.0, 0.04)
-    assert not d["angle_noise_deg"].varies and d["angle_noise_deg"].low == 0.1
-    assert not d["rate_noise_deg_s"].varies and d["rate_noise_deg_s"].low == 0.5
-    assert d["delay_steps"].choice == (0.0, 1.0)
-    assert spec.rms_error_deg == (1.0, 1.0, 1.0) and spec.seconds == 10.0 and spec.max_iterations is None
+def test_draws_of_the_shipped_campaign_follow_its_file():
+    """The shipped campaign.toml, read independently (tomllib), against 2,000 samples' draws: each
+    uniform parameter is uniform on exactly its file range (Kolmogorov-Smirnov, and the extremes
+    within 1 % of the range's ends), a choice takes each of its values at its share (binomial), a
+    fixed one never moves.  A swapped, mis-scaled or mis-parsed range fails."""
+    import tomllib  # noqa: PLC0415
+
+    from scipy.stats import kstest  # noqa: PLC0415
+    raw = tomllib.loads(campaign_spec.default_campaign_path().read_text())
+    spec = load_campaign()
+    n = 2000
+    drawn = [draws.draw_parameters(spec, 0, i) for i in range(n)]
+    assert {name for name, *_ in campaign_spec.PARAMETERS} | {"noise_seed"} == set(drawn[0])
+    for name, table, key, _, _ in campaign_spec.PARAMETERS:
+        value = raw[table][key]
+        v = np.array([d[name] for d in drawn], dtype=float)
+        if isinstance(value, list):
+            lo, hi = value
+            assert lo <= v.min() and v.max() <= hi, name
+            assert v.min() - lo < 0.01 * (hi - lo) and hi - v.max() < 0.01 * (hi - lo), name
+            assert kstest(v, "uniform", args=(lo, hi - lo)).pvalue > 1e-4, name
+        elif isinstance(value, dict):
+            choices = value["choice"]
+            assert set(v) <= set(choices), name
+            for c in choices:
+                k = int((v == c).sum())
+                assert binomtest(k, n, 1 / len(choices)).pvalue > 1e-4, (name, c, k)
+        else:
+            assert np.all(v == value), name
+    assert spec.scenario == raw["flight"]["scenario"] and spec.seconds == raw["flight"]["seconds"]
+    assert spec.rms_error_deg == tuple(raw["pass"]["rms_error_deg"])
+    assert spec.max_iterations is None if raw["pass"]["max_iterations"] == "cap" else spec.max_iterations
 
 
 @pytest.mark.parametrize("text, message", [
@@ -92,22 +113,22 @@ def test_bad_campaign_file_is_one_line(tmp_path, text, message):
     path = tmp_path / "bad.toml"
     path.write_text(text)
     with pytest.raises(ConfigError) as err:
-        cp.load_campaign(path)
+        load_campaign(path)
     assert message in str(err.value) and str(path) in str(err.value) and "\n" not in str(err.value)
 
 
 def test_draws_depend_on_seed_and_index_only():
-    spec = cp.load_campaign()
-    a = cp.draw_parameters(spec, 5, 17)
-    assert a == cp.draw_parameters(spec, 5, 17)
-    assert a != cp.draw_parameters(spec, 5, 18) and a != cp.draw_parameters(spec, 6, 17)
+    spec = load_campaign()
+    a = draws.draw_parameters(spec, 5, 17)
+    assert a == draws.draw_parameters(spec, 5, 17)
+    assert a != draws.draw_parameters(spec, 5, 18) and a != draws.draw_parameters(spec, 6, 17)
     for name, d in spec.draws:
         v = a[name]
         assert (v in d.choice) if d.choice else (d.low <= v <= d.high), name
     # another range for one parameter leaves every other draw of the sample as it was
     raw = json.loads(json.dumps(spec.record))
     raw["pulse"]["scale"] = [2.0, 3.0]
-    b = cp.draw_parameters(cp.parse_campaign(raw), 5, 17)
+    b = draws.draw_parameters(parse_campaign(raw), 5, 17)
     assert 2.0 <= b["pulse_scale"] <= 3.0
     assert {k: v for k, v in b.items() if k != "pulse_scale"} == {k: v for k, v in a.items() if k != "pulse_scale"}
 
@@ -115,15 +136,15 @@ def test_draws_depend_on_seed_and_index_only():
 @pytest.mark.parametrize("k, n", [(0, 20), (13, 20), (20, 20), (612, 1000), (999, 1000)])
 def test_wilson_interval_matches_scipy(k, n):
     ci = binomtest(k, n).proportion_ci(0.95, method="wilson")
-    lo, hi = cp.wilson_interval(k, n)
+    lo, hi = aggregate.wilson_interval(k, n)
     assert abs(lo - ci.low) < 1e-12 and abs(hi - ci.high) < 1e-12
 
 
 def test_saw_direction_rotation():
     # pitch tilts body X towards -Z (right-handed about Y), yaw then turns it towards +Y
-    assert np.allclose(cp._saw_direction((1, 0, 0), 90.0, 0.0), (0, 0, -1), atol=1e-12)
-    assert np.allclose(cp._saw_direction((1, 0, 0), 0.0, 90.0), (0, 1, 0), atol=1e-12)
-    d = cp._saw_direction((2, 0, 0), 10.0, -2.0)
+    assert np.allclose(draws._saw_direction((1, 0, 0), 90.0, 0.0), (0, 0, -1), atol=1e-12)
+    assert np.allclose(draws._saw_direction((1, 0, 0), 0.0, 90.0), (0, 1, 0), atol=1e-12)
+    d = draws._saw_direction((2, 0, 0), 10.0, -2.0)
     assert math.isclose(np.linalg.norm(d), 1.0, rel_tol=1e-12)
 
 
@@ -142,7 +163,7 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
     busy.mkdir()
     (busy / "notes.txt").write_text("keep me")
     assert main(["campaign", "--samples", "1", "--out", str(busy)]) == 2
-    assert "holds no campaign.json" in capsys.readouterr().err
+    assert "holds no campaign log (samples.jsonl)" in capsys.readouterr().err
     assert [p.name for p in busy.iterdir()] == ["notes.txt"]
     assert not (tmp_path / "x").exists()
 
@@ -153,18 +174,18 @@ def test_local_campaign_outputs(local_campaign, campaign_toml):
     rows = doc["samples"]
     assert [r["index"] for r in rows] == list(range(20))
     assert doc["seed"] == SEED and doc["run"]["workers"] == 2 and doc["run"]["scheduler"] == "local"
-    spec = cp.load_campaign(campaign_toml)
-    ctl = cp.nominal_controller(load_robot())
+    spec = load_campaign(campaign_toml)
+    ctl = sample.nominal_controller(load_robot())
     for r in rows:
         # every sample's parameters are those of (seed, index), whichever worker flew it
-        assert r["params"] == cp.draw_parameters(spec, SEED, r["index"])
+        assert r["params"] == draws.draw_parameters(spec, SEED, r["index"])
         m = r["metrics"]
         assert set(m) == {"scenario", "steps", "seconds", "diverged", "rms_error_deg", "max_error_deg",
                           "iterations", "input_bound_violation", "status_counts"}
         assert sum(v for k, v in m["status_counts"].items() if k != "diverged") == m["steps"]
         assert m["diverged"] or m["steps"] == 250
         expect = (not m["diverged"] and all(m["rms_error_deg"][a] is not None and m["rms_error_deg"][a] <= limit
-                                            for a, limit in zip(cp.AXES, (3.0, 3.0, 15.0)))
+                                            for a, limit in zip(AXES, (3.0, 3.0, 15.0)))
                   and m["input_bound_violation"] <= 1e-6 and set(m["status_counts"]) == {"solved"}
                   and m["iterations"]["max"] <= ctl.max_iter)
         assert r["passed"] == expect, r
@@ -192,7 +213,9 @@ def test_local_campaign_outputs(local_campaign, campaign_toml):
         assert (out / name).stat().st_size > 10_000, name
     md = (out / "campaign.md").read_text()
     assert f"**Pass rate {passed / 20:.3f}**" in md and "saw_yaw_deg" in md
-    assert not list(out.parent.glob(".c20.tmp-*"))
+    assert not list(out.parent.glob(".c20.*"))              # no staging folder left behind
+    log = (out / "samples.jsonl").read_text().splitlines()
+    assert len(log) == 21 and json.loads(log[0])["identity"]["seed"] == SEED
 
 
 def test_replay_gives_the_same_metrics(local_campaign, tmp_path, capsys):
@@ -209,7 +232,7 @@ def test_replay_gives_the_same_metrics(local_campaign, tmp_path, capsys):
         got = json.loads(dest.read_text())
         assert {k: got[k] for k in row["metrics"]} == row["metrics"]
         assert got["campaign"]["params"] == row["params"] and got["campaign"]["passed"] == row["passed"]
-        assert set(got["solve_time_us"]) == {"median", "p99", "max"}
+        assert set(got["solver_call_us"]) == {"median", "p99", "max"} and got["flight_s"] > 0
         if extra:
             assert got["osqp_compared_steps"] == 0
         else:
@@ -233,10 +256,10 @@ def test_one_worker_gives_the_same_samples_as_two(local_campaign, campaign_toml,
 def test_killed_worker_every_sample_exactly_once(local_campaign, campaign_toml):
     from distributed import Client
     _, ref = local_campaign
-    controller = cp.nominal_controller(load_robot())
-    plan = cp.make_plan(cp.load_campaign(campaign_toml), SEED, float(SECONDS))
+    controller = sample.nominal_controller(load_robot())
+    plan = draws.make_plan(load_campaign(campaign_toml), SEED, float(SECONDS))
     killed = {}
-    with cp._local_cluster(2) as cluster, Client(cluster) as client:
+    with cluster._local_cluster(2) as local, Client(local) as client:
         pids = client.run(os.getpid)
 
         def kill_one(result, done):
@@ -246,12 +269,11 @@ def test_killed_worker_every_sample_exactly_once(local_campaign, campaign_toml):
                 os.kill(pids[addr], signal.SIGKILL)
                 killed.update(addr=addr, pid=pids[addr], running=len(client.processing()[addr]))
 
-        results = cp.run_samples(client, controller, plan, range(20), on_result=kill_one, progress=False)
+        results = cluster.run_samples(client, controller, plan, range(20), on_result=kill_one)
         assert killed and killed["running"] >= 1
         assert killed["pid"] not in client.run(os.getpid).values()
     indices = sorted(r["row"]["index"] for r in results)
     assert indices == list(range(20))          # every sample present exactly once
-    cp.check_complete(results, 20)
     assert _metrics_by_index([r["row"] for r in results]) == _metrics_by_index(ref["samples"])
 
 

@@ -130,6 +130,9 @@ def connect(scheduler: str, workers: int | None):
         except BaseException:
             cluster.close()
             raise
+    import logging  # noqa: PLC0415
+    # distributed logs a traceback when the scheduler goes away; the campaign says so in one line
+    logging.getLogger("distributed").setLevel(logging.CRITICAL)
     try:
         client = Client(scheduler, timeout=CONNECT_TIMEOUT_S)
     except (OSError, TimeoutError) as err:
