@@ -6,9 +6,11 @@ Flights are short (2.5 s) and the saw acts early and far sideways, so that a sma
 has passing, failing and diverging samples."""
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -313,9 +315,26 @@ def test_campaign_on_a_separately_started_scheduler(local_campaign, campaign_tom
         assert doc["run"]["scheduler"] == address and doc["run"]["workers"] >= 1
         two = _metrics_by_index(ref["samples"])
         assert _metrics_by_index(doc["samples"]) == {i: two[i] for i in range(6)}
+        # the scheduler goes away mid-campaign: the client says so in one line and keeps what finished
+        lost = tmp_path / "lost"
+        client = subprocess.Popen(_campaign_cmd(lost, campaign_toml, 200, "--scheduler", address),
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+        procs.append(client)
+        _wait_lines(lost / "samples.jsonl", 1 + 21, client)    # past the first progress line (every 10 %)
+        procs[0].kill()
+        _, err = client.communicate(timeout=120)
+        assert client.returncode == 2, err
+        last = err.strip().splitlines()[-1]
+        assert last.startswith("mpcgen: error: lost the Dask scheduler") and "rerun the same command" in last, err
+        assert "Traceback" not in err and "\r" not in err
+        assert "pass rate so far" in err               # progress lines in a pipe, no bar
+        kept = [json.loads(line)["row"] for line in (lost / "samples.jsonl").read_text().splitlines()[1:]]
+        assert len(kept) >= 21
+        assert all(_metrics_by_index([r])[r["index"]] == two[r["index"]] for r in kept if r["index"] in two)
     finally:
         for p in reversed(procs):
-            p.send_signal(signal.SIGTERM)
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
         for p in reversed(procs):
             try:
                 p.wait(timeout=30)
@@ -343,3 +362,96 @@ def test_rotor_lag_is_exact_and_stable_for_any_time_constant(config):
         np.testing.assert_allclose(coarse.rotor_force, expect, rtol=0, atol=1e-9)
         assert np.all(np.isfinite(coarse.state))
         assert np.abs(coarse.state - fine.state).max() <= rel * np.abs(fine.state).max(), lag
+
+
+# --------------------------------------------------------------------------- resumable, loss-free
+def _rows(out: Path) -> list[dict]:
+    return json.loads((out / "campaign.json").read_text())["samples"]
+
+
+def _campaign_cmd(out: Path, toml: Path, samples: int, *extra: str) -> list[str]:
+    return [str(Path(sys.executable).parent / "mpcgen"), "campaign", "--seed", str(SEED), "--seconds", SECONDS,
+            "--samples", str(samples), "--campaign-toml", str(toml), "--out", str(out), *extra]
+
+
+def _wait_lines(path: Path, lines: int, proc, deadline_s: float = 180.0) -> int:
+    deadline = time.monotonic() + deadline_s
+    while time.monotonic() < deadline and proc.poll() is None:
+        n = path.read_bytes().count(b"\n") if path.is_file() else 0
+        if n >= lines:
+            return n
+        time.sleep(0.01)
+    raise AssertionError(f"{path}: fewer than {lines} lines (client exit {proc.poll()})")
+
+
+def test_client_killed_with_sigkill_resumes_to_the_uninterrupted_rows(local_campaign, campaign_toml, tmp_path):
+    """The client process SIGKILLed after some samples finished (plus a torn last line, as a kill
+    mid-write leaves it); the same command then flies only the missing samples, and campaign.json's
+    rows equal the uninterrupted 20-sample run's."""
+    _, ref = local_campaign
+    out = tmp_path / "killed"
+    log = out / "samples.jsonl"
+    proc = subprocess.Popen(_campaign_cmd(out, campaign_toml, 20, "--workers", "1"), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        _wait_lines(log, 1 + 3, proc)              # the identity line and 3 samples
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)    # the orphaned local workers
+    assert proc.returncode == -signal.SIGKILL
+    lines = log.read_bytes().splitlines()
+    finished = len(lines) - 1
+    assert 3 <= finished < 20 and not (out / "campaign.json").exists()
+    with open(log, "ab") as fh:                    # a sample torn mid-write
+        fh.write(lines[-1][: len(lines[-1]) // 2])
+    assert _run(["--samples", "20", "--workers", "2", "--campaign-toml", str(campaign_toml), "--out", str(out)]) == 0
+    doc = json.loads((out / "campaign.json").read_text())
+    assert doc["run"]["from_log"] == finished and doc["run"]["flown"] == 20 - finished
+    assert doc["samples"] == ref["samples"]
+    assert doc["aggregate"] == ref["aggregate"]
+    assert len(log.read_bytes().splitlines()) == 21 and log.read_bytes().endswith(b"\n")
+
+
+def test_rerun_extends_and_another_campaign_is_refused(local_campaign, campaign_toml, tmp_path, capsys):
+    src, ref = local_campaign
+    out = tmp_path / "extend"
+    shutil.copytree(src, out)
+    log = (out / "samples.jsonl").read_bytes()
+    other_toml = tmp_path / "other.toml"
+    other_toml.write_text(campaign_toml.read_text().replace("yaw_deg = [0.0, 30.0]", "yaw_deg = [0.0, 20.0]"))
+    same = ["campaign", "--seconds", SECONDS, "--samples", "20", "--out", str(out)]
+    for args, words in ((["--seed", str(SEED + 1), "--campaign-toml", str(campaign_toml)], "another seed (seed 11)"),
+                        (["--seed", str(SEED), "--campaign-toml", str(other_toml)], "another campaign file"),
+                        (["--seed", str(SEED), "--campaign-toml", str(campaign_toml), "--horizon", "15"],
+                         "another controller")):
+        assert main(same + args) == 2
+        err = capsys.readouterr().err
+        assert words in err and err.count("\n") == 1 and "nothing was changed" in err, err
+        assert (out / "samples.jsonl").read_bytes() == log
+    # a larger --samples flies only the new samples; the first 20 rows stay as they were
+    assert _run(["--samples", "23", "--workers", "1", "--campaign-toml", str(campaign_toml), "--out", str(out)]) == 0
+    doc = json.loads((out / "campaign.json").read_text())
+    assert doc["run"]["flown"] == 3 and doc["run"]["from_log"] == 20
+    assert doc["samples"][:20] == ref["samples"]
+    assert [r["params"] for r in doc["samples"][20:]] == [draws.draw_parameters(load_campaign(campaign_toml), SEED, i)
+                                                          for i in (20, 21, 22)]
+
+
+def test_solver_folder_flies_through_the_loader(generated, campaign_toml, tmp_path):
+    from firmware_sim import solver as loader  # noqa: PLC0415
+    try:
+        loader.load(generated.out_dir).close()
+    except NotImplementedError as err:
+        pytest.skip(f"firmware_sim.solver.load is not implemented on this branch yet ({err})")
+    out = tmp_path / "from_folder"
+    assert _run(["--samples", "3", "--workers", "1", "--solver", str(generated.out_dir),
+                 "--campaign-toml", str(campaign_toml), "--out", str(out)]) == 0
+    assert json.loads((out / "campaign.json").read_text())["controller"]["solver_folder"] == str(generated.out_dir)
+
+
+def test_solver_with_robot_flags_is_one_line(tmp_path, capsys):
+    assert main(["campaign", "--solver", str(tmp_path), "--horizon", "15", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert "--horizon: not used with --solver" in err and err.count("\n") == 1

@@ -21,7 +21,7 @@ WORKER_WAIT_S = 60.0              # for the first worker to join a --scheduler
 
 class Progress:
     """Samples done (of the campaign's total, those from a resumed log included), rate, pass rate
-    so far and ETA; a bar on a terminal, quiet lines otherwise."""
+    so far and ETA; a bar on a terminal, otherwise one line per tenth of the campaign."""
 
     def __init__(self, total: int, done: int = 0, passed: int = 0, enabled: bool = True):
         from tqdm import tqdm  # noqa: PLC0415
@@ -132,7 +132,9 @@ def connect(scheduler: str, workers: int | None):
             raise
     import logging  # noqa: PLC0415
     # distributed logs a traceback when the scheduler goes away; the campaign says so in one line
-    logging.getLogger("distributed").setLevel(logging.CRITICAL)
+    for name in ["distributed", *logging.root.manager.loggerDict]:
+        if name.startswith("distributed"):
+            logging.getLogger(name).setLevel(logging.CRITICAL)
     try:
         client = Client(scheduler, timeout=CONNECT_TIMEOUT_S)
     except (OSError, TimeoutError) as err:
