@@ -1,8 +1,10 @@
-# Monte Carlo robustness campaigns (firmware_sim/campaign.py, ranges in firmware_sim/campaign.toml).
+# Monte Carlo robustness campaigns (firmware_sim/campaign/, ranges in firmware_sim/campaign/campaign.toml).
+# The same command on the same CAMPAIGN_OUT resumes a stopped campaign (samples.jsonl) or extends it.
 #   make campaign                      1,000 flights of 10 s on a LocalCluster of 2 workers -> $(OUT)/campaign
 #   make campaign CAMPAIGN_SAMPLES=200 CAMPAIGN_SCHEDULER=tcp://HOST:8786   on a running Dask scheduler
 #   make campaign-replay SAMPLE=17     fly one sample of $(OUT)/campaign again, alone (with the OSQP check)
-#   make test-campaign                 the campaign tests (LocalCluster, killed worker, dask scheduler/worker)
+#   make test-campaign                 the campaign and plant tests (LocalCluster, killed worker, killed client,
+#                                      lost scheduler, dask scheduler/worker; fast plant vs reference plant)
 
 CAMPAIGN_SAMPLES ?= 1000
 CAMPAIGN_SEED ?= 0
@@ -22,4 +24,4 @@ campaign-replay: $(STAMP)
 		--json $(CAMPAIGN_OUT)/sample_$(SAMPLE).json
 
 test-campaign: $(STAMP)
-	$(BIN)/python -m pytest -q tests/test_campaign.py
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m pytest -q tests/test_campaign.py tests/test_plant.py

@@ -169,9 +169,10 @@ def run_closed_loop(solver: CompiledSolver, prob: MpcProblem, robot: RobotParams
         plant.step(t, u, ts, scen.disturbance)
         plant_us = (clock() - plant_start) * 1e6
         x = plant.attitude()
-        roll, pitch, yaw = float(x[0]), float(x[1]), float(x[2])
+        att = x.tolist()
+        roll, pitch, yaw = att[0], att[1], att[2]
         yaw_err = abs(math.degrees(yaw) - math.degrees(horizons[k, 0, 2]))
-        if abs(roll) > max_tilt or abs(pitch) > max_tilt or yaw_err > max_yaw_err or not np.all(np.isfinite(x)):
+        if abs(roll) > max_tilt or abs(pitch) > max_tilt or yaw_err > max_yaw_err or not all(map(math.isfinite, att)):
             traj.diverged = True
         traj.plant_step_us.append(plant_us)
         traj.loop_glue_us.append((clock() - step_start) * 1e6 - call_us - plant_us - oracle_us)
