@@ -150,6 +150,36 @@ def test_saw_direction_rotation():
     assert math.isclose(np.linalg.norm(d), 1.0, rel_tol=1e-12)
 
 
+def test_sample_log_cuts_a_torn_line_and_refuses_a_damaged_one(tmp_path):
+    """The store alone: appended samples read back, a torn last line is cut (and only it), a
+    damaged line before the last is refused in one line, and a second writer is locked out."""
+    ident = {"seed": 3, "controller": {"sources_sha256": "ab"}, "campaign": {}, "flight": {}}
+    out = tmp_path / "log"
+    log = store.SampleLog.open(out, ident)
+    series = np.arange(6, dtype=np.float32).reshape(2, 3) / 7
+    for i in (0, 1, 2):
+        log.append({"row": {"index": i, "passed": True, "x": i / 3}, "series": series + i})
+    with pytest.raises(ConfigError, match="another mpcgen campaign is writing"):
+        store.SampleLog.open(out, ident)
+    log.close()
+    path = out / store.LOG_NAME
+    good = path.read_bytes()
+    path.write_bytes(good[:-5])                                  # sample 2 torn mid-write
+    log = store.SampleLog.open(out, ident)
+    assert sorted(log.rows) == [0, 1] and log.missing(3) == [2]
+    assert path.read_bytes() == good[:good.rindex(b"\n", 0, len(good) - 1) + 1]
+    rows, got = log.results(2)
+    assert [r["x"] for r in rows] == [0.0, 1 / 3]
+    np.testing.assert_array_equal(got, np.stack([series, series + 1]))    # float32 bits kept
+    log.close()
+    lines = path.read_bytes().split(b"\n")
+    lines[1] = lines[1][:-3]
+    path.write_bytes(b"\n".join(lines))
+    with pytest.raises(ConfigError, match="line 2 is damaged") as err:
+        store.SampleLog.open(out, ident)
+    assert "\n" not in str(err.value)
+
+
 def test_cli_errors_are_one_line(tmp_path, capsys):
     cases = [
         (["--samples", "0", "--out", str(tmp_path / "x")], "--samples 0: must be positive"),
