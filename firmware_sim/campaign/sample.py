@@ -3,7 +3,6 @@ compiled once per worker), the flight, its judgement against [pass] and its erro
 from __future__ import annotations
 
 import hashlib
-import json
 import math
 import shutil
 import tempfile
@@ -95,9 +94,10 @@ def controller_of(loaded, record: dict | None = None) -> NominalController:
     digest = hashlib.sha256()
     for name, data in files:
         digest.update(name.encode() + b"\0" + data + b"\0")
-    ctx = json.loads(next(data for name, data in files if name.endswith("_context.json")))
-    rec = {"float": ctx["float"], "prefix": ctx["prefix"], "data_sha256": ctx["data_sha256"],
-           "sources_sha256": digest.hexdigest(), "robot": ctx["robot"], "horizon": ctx["horizon"], "ts": ctx["ts"],
+    solver = loaded.solver
+    rec = {"float": "double" if solver.double else "float", "prefix": solver.prefix,
+           "data_sha256": solver.context.get("data_sha256"), "sources_sha256": digest.hexdigest(),
+           "robot": loaded.config.robot.name, "horizon": loaded.problem.horizon, "ts": loaded.problem.ts,
            "max_iter": loaded.settings["max_iter"]}
     return NominalController(files, digest.hexdigest(), loaded.problem, loaded.config.robot,
                              int(loaded.settings["max_iter"]), {**rec, **(record or {})})
