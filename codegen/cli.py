@@ -24,7 +24,7 @@ EXTERNAL_COMMANDS = {
     "report": ("firmware_sim.report.command", "reproduce the paper's experiments: figures, report.json, report.md"),
     "pil": ("firmware_sim.pil.runner", "cross-compile and run the solver on an emulated Cortex-M (QEMU)"),
     "bench": ("firmware_sim.bench.command", "benchmark the generated solver against OSQP, OSQP codegen and DAQP"),
-    "campaign": ("firmware_sim.campaign.run", "Monte Carlo robustness campaign on Dask"),
+    "campaign": ("firmware_sim.campaign.command", "Monte Carlo robustness campaign on Dask"),
 }
 
 

@@ -56,8 +56,8 @@ def _summary_line(m: dict) -> str:
     its = m["iterations"]
     return (f"{m['scenario']}: {m['steps']} steps, RMS error roll/pitch/yaw "
             f"{rms}, iterations max {its['max']} "
-            f"median {its['median']:g}, solve {m['solve_time_us']['median']:.1f} us median "
-            f"(p99 {m['solve_time_us']['p99']:.1f}), OSQP diff {m['osqp_max_abs_diff'] if m['osqp_max_abs_diff'] is not None else 'n/a'} N, "
+            f"median {its['median']:g}, solver call {m['solver_call_us']['median']:.1f} us median "
+            f"(p99 {m['solver_call_us']['p99']:.1f}), flight {m['flight_s']:.2f} s, OSQP diff {m['osqp_max_abs_diff'] if m['osqp_max_abs_diff'] is not None else 'n/a'} N, "
             f"bound violation {m['input_bound_violation']:g} N, statuses {m['status_counts']}")
 
 
@@ -80,7 +80,7 @@ def run_simulate(args: argparse.Namespace) -> int:
             raise ConfigError("--campaign and --sample go together")
         if args.solver is not None:
             raise ConfigError("--solver and --campaign: a campaign sample replays the campaign's own solver")
-        from firmware_sim.campaign.run import replay  # noqa: PLC0415
+        from firmware_sim.campaign.replay import replay  # noqa: PLC0415
         return replay(args)
     if not args.seconds > 0:
         raise ConfigError(f"--seconds {args.seconds}: must be positive")

@@ -6,9 +6,11 @@ Flights are short (2.5 s) and the saw acts early and far sideways, so that a sma
 has passing, failing and diverging samples."""
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -22,7 +24,8 @@ from scipy.stats import binomtest
 
 from codegen.cli import main
 from codegen.robot import ConfigError, load_robot
-from firmware_sim.campaign import run as cp
+from firmware_sim.campaign import aggregate, cluster, draws, sample, spec as campaign_spec, store
+from firmware_sim.campaign.spec import AXES, load_campaign, parse_campaign
 
 SECONDS = "2.5"
 SEED = 11
@@ -52,10 +55,9 @@ def _run(args: list[str]) -> int:
 
 
 @pytest.fixture(scope="module")
-def local_campaign(tmp_path_factory, campaign_toml, config, generated):
-    """20 samples on a LocalCluster of 2 single-threaded workers, through the CLI.  The session's
-    generated folder (same robot, double) saves generating the nominal C once more."""
-    cp.nominal_controller(config, "double", folder=generated.out_dir)
+def local_campaign(tmp_path_factory, campaign_toml, config):
+    """20 samples on a LocalCluster of 2 single-threaded workers, through the CLI."""
+    sample.nominal_controller(config, "double")     # generated once per test process, reused by every run
     out = tmp_path_factory.mktemp("campaign") / "c20"
     assert _run(["--samples", "20", "--workers", "2", "--campaign-toml", str(campaign_toml), "--out", str(out)]) == 0
     return out, json.loads((out / "campaign.json").read_text())
@@ -66,17 +68,38 @@ def _metrics_by_index(rows):
 
 
 # --------------------------------------------------------------------------- no cluster
-def test_shipped_ranges_are_the_issue_s():
-    spec = cp.load_campaign()
-    d = dict(spec.draws)
-    assert all((d[f"inertia_scale_{a}"].low, d[f"inertia_scale_{a}"].high) == (0.7, 1.3) for a in "xyz")
-    assert (d["mass_scale"].low, d["mass_scale"].high) == (0.9, 1.1)
-    assert all((d[f"thrust_scale_{i}"].low, d[f"thrust_scale_{i}"].high) == (0.9, 1.1) for i in range(1, 7))
-    assert (d["rotor_lag_s"].low, d["rotor_lag_s"].high) == (0.0, 0.04)
-    assert not d["angle_noise_deg"].varies and d["angle_noise_deg"].low == 0.1
-    assert not d["rate_noise_deg_s"].varies and d["rate_noise_deg_s"].low == 0.5
-    assert d["delay_steps"].choice == (0.0, 1.0)
-    assert spec.rms_error_deg == (1.0, 1.0, 1.0) and spec.seconds == 10.0 and spec.max_iterations is None
+def test_draws_of_the_shipped_campaign_follow_its_file():
+    """The shipped campaign.toml, read independently (tomllib), against 2,000 samples' draws: each
+    uniform parameter is uniform on exactly its file range (Kolmogorov-Smirnov, and the extremes
+    within 1 % of the range's ends), a choice takes each of its values at its share (binomial), a
+    fixed one never moves.  A swapped, mis-scaled or mis-parsed range fails."""
+    import tomllib  # noqa: PLC0415
+
+    from scipy.stats import kstest  # noqa: PLC0415
+    raw = tomllib.loads(campaign_spec.default_campaign_path().read_text())
+    spec = load_campaign()
+    n = 2000
+    drawn = [draws.draw_parameters(spec, 0, i) for i in range(n)]
+    assert {name for name, *_ in campaign_spec.PARAMETERS} | {"noise_seed"} == set(drawn[0])
+    for name, table, key, _, _ in campaign_spec.PARAMETERS:
+        value = raw[table][key]
+        v = np.array([d[name] for d in drawn], dtype=float)
+        if isinstance(value, list):
+            lo, hi = value
+            assert lo <= v.min() and v.max() <= hi, name
+            assert v.min() - lo < 0.01 * (hi - lo) and hi - v.max() < 0.01 * (hi - lo), name
+            assert kstest(v, "uniform", args=(lo, hi - lo)).pvalue > 1e-4, name
+        elif isinstance(value, dict):
+            choices = value["choice"]
+            assert set(v) <= set(choices), name
+            for c in choices:
+                k = int((v == c).sum())
+                assert binomtest(k, n, 1 / len(choices)).pvalue > 1e-4, (name, c, k)
+        else:
+            assert np.all(v == value), name
+    assert spec.scenario == raw["flight"]["scenario"] and spec.seconds == raw["flight"]["seconds"]
+    assert spec.rms_error_deg == tuple(raw["pass"]["rms_error_deg"])
+    assert spec.max_iterations is None if raw["pass"]["max_iterations"] == "cap" else spec.max_iterations
 
 
 @pytest.mark.parametrize("text, message", [
@@ -92,22 +115,22 @@ def test_bad_campaign_file_is_one_line(tmp_path, text, message):
     path = tmp_path / "bad.toml"
     path.write_text(text)
     with pytest.raises(ConfigError) as err:
-        cp.load_campaign(path)
+        load_campaign(path)
     assert message in str(err.value) and str(path) in str(err.value) and "\n" not in str(err.value)
 
 
 def test_draws_depend_on_seed_and_index_only():
-    spec = cp.load_campaign()
-    a = cp.draw_parameters(spec, 5, 17)
-    assert a == cp.draw_parameters(spec, 5, 17)
-    assert a != cp.draw_parameters(spec, 5, 18) and a != cp.draw_parameters(spec, 6, 17)
+    spec = load_campaign()
+    a = draws.draw_parameters(spec, 5, 17)
+    assert a == draws.draw_parameters(spec, 5, 17)
+    assert a != draws.draw_parameters(spec, 5, 18) and a != draws.draw_parameters(spec, 6, 17)
     for name, d in spec.draws:
         v = a[name]
         assert (v in d.choice) if d.choice else (d.low <= v <= d.high), name
     # another range for one parameter leaves every other draw of the sample as it was
     raw = json.loads(json.dumps(spec.record))
     raw["pulse"]["scale"] = [2.0, 3.0]
-    b = cp.draw_parameters(cp.parse_campaign(raw), 5, 17)
+    b = draws.draw_parameters(parse_campaign(raw), 5, 17)
     assert 2.0 <= b["pulse_scale"] <= 3.0
     assert {k: v for k, v in b.items() if k != "pulse_scale"} == {k: v for k, v in a.items() if k != "pulse_scale"}
 
@@ -115,16 +138,46 @@ def test_draws_depend_on_seed_and_index_only():
 @pytest.mark.parametrize("k, n", [(0, 20), (13, 20), (20, 20), (612, 1000), (999, 1000)])
 def test_wilson_interval_matches_scipy(k, n):
     ci = binomtest(k, n).proportion_ci(0.95, method="wilson")
-    lo, hi = cp.wilson_interval(k, n)
+    lo, hi = aggregate.wilson_interval(k, n)
     assert abs(lo - ci.low) < 1e-12 and abs(hi - ci.high) < 1e-12
 
 
 def test_saw_direction_rotation():
     # pitch tilts body X towards -Z (right-handed about Y), yaw then turns it towards +Y
-    assert np.allclose(cp._saw_direction((1, 0, 0), 90.0, 0.0), (0, 0, -1), atol=1e-12)
-    assert np.allclose(cp._saw_direction((1, 0, 0), 0.0, 90.0), (0, 1, 0), atol=1e-12)
-    d = cp._saw_direction((2, 0, 0), 10.0, -2.0)
+    assert np.allclose(draws._saw_direction((1, 0, 0), 90.0, 0.0), (0, 0, -1), atol=1e-12)
+    assert np.allclose(draws._saw_direction((1, 0, 0), 0.0, 90.0), (0, 1, 0), atol=1e-12)
+    d = draws._saw_direction((2, 0, 0), 10.0, -2.0)
     assert math.isclose(np.linalg.norm(d), 1.0, rel_tol=1e-12)
+
+
+def test_sample_log_cuts_a_torn_line_and_refuses_a_damaged_one(tmp_path):
+    """The store alone: appended samples read back, a torn last line is cut (and only it), a
+    damaged line before the last is refused in one line, and a second writer is locked out."""
+    ident = {"seed": 3, "controller": {"sources_sha256": "ab"}, "campaign": {}, "flight": {}}
+    out = tmp_path / "log"
+    log = store.SampleLog.open(out, ident)
+    series = np.arange(6, dtype=np.float32).reshape(2, 3) / 7
+    for i in (0, 1, 2):
+        log.append({"row": {"index": i, "passed": True, "x": i / 3}, "series": series + i})
+    with pytest.raises(ConfigError, match="another mpcgen campaign is writing"):
+        store.SampleLog.open(out, ident)
+    log.close()
+    path = out / store.LOG_NAME
+    good = path.read_bytes()
+    path.write_bytes(good[:-5])                                  # sample 2 torn mid-write
+    log = store.SampleLog.open(out, ident)
+    assert sorted(log.rows) == [0, 1] and log.missing(3) == [2]
+    assert path.read_bytes() == good[:good.rindex(b"\n", 0, len(good) - 1) + 1]
+    rows, got = log.results(2)
+    assert [r["x"] for r in rows] == [0.0, 1 / 3]
+    np.testing.assert_array_equal(got, np.stack([series, series + 1]))    # float32 bits kept
+    log.close()
+    lines = path.read_bytes().split(b"\n")
+    lines[1] = lines[1][:-3]
+    path.write_bytes(b"\n".join(lines))
+    with pytest.raises(ConfigError, match="line 2 is damaged") as err:
+        store.SampleLog.open(out, ident)
+    assert "\n" not in str(err.value)
 
 
 def test_cli_errors_are_one_line(tmp_path, capsys):
@@ -142,7 +195,7 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
     busy.mkdir()
     (busy / "notes.txt").write_text("keep me")
     assert main(["campaign", "--samples", "1", "--out", str(busy)]) == 2
-    assert "holds no campaign.json" in capsys.readouterr().err
+    assert "holds no campaign log (samples.jsonl)" in capsys.readouterr().err
     assert [p.name for p in busy.iterdir()] == ["notes.txt"]
     assert not (tmp_path / "x").exists()
 
@@ -153,18 +206,18 @@ def test_local_campaign_outputs(local_campaign, campaign_toml):
     rows = doc["samples"]
     assert [r["index"] for r in rows] == list(range(20))
     assert doc["seed"] == SEED and doc["run"]["workers"] == 2 and doc["run"]["scheduler"] == "local"
-    spec = cp.load_campaign(campaign_toml)
-    ctl = cp.nominal_controller(load_robot())
+    spec = load_campaign(campaign_toml)
+    ctl = sample.nominal_controller(load_robot())
     for r in rows:
         # every sample's parameters are those of (seed, index), whichever worker flew it
-        assert r["params"] == cp.draw_parameters(spec, SEED, r["index"])
+        assert r["params"] == draws.draw_parameters(spec, SEED, r["index"])
         m = r["metrics"]
         assert set(m) == {"scenario", "steps", "seconds", "diverged", "rms_error_deg", "max_error_deg",
                           "iterations", "input_bound_violation", "status_counts"}
         assert sum(v for k, v in m["status_counts"].items() if k != "diverged") == m["steps"]
         assert m["diverged"] or m["steps"] == 250
         expect = (not m["diverged"] and all(m["rms_error_deg"][a] is not None and m["rms_error_deg"][a] <= limit
-                                            for a, limit in zip(cp.AXES, (3.0, 3.0, 15.0)))
+                                            for a, limit in zip(AXES, (3.0, 3.0, 15.0)))
                   and m["input_bound_violation"] <= 1e-6 and set(m["status_counts"]) == {"solved"}
                   and m["iterations"]["max"] <= ctl.max_iter)
         assert r["passed"] == expect, r
@@ -192,7 +245,9 @@ def test_local_campaign_outputs(local_campaign, campaign_toml):
         assert (out / name).stat().st_size > 10_000, name
     md = (out / "campaign.md").read_text()
     assert f"**Pass rate {passed / 20:.3f}**" in md and "saw_yaw_deg" in md
-    assert not list(out.parent.glob(".c20.tmp-*"))
+    assert not list(out.parent.glob(".c20.*"))              # no staging folder left behind
+    log = (out / "samples.jsonl").read_text().splitlines()
+    assert len(log) == 21 and json.loads(log[0])["identity"]["seed"] == SEED
 
 
 def test_replay_gives_the_same_metrics(local_campaign, tmp_path, capsys):
@@ -209,7 +264,7 @@ def test_replay_gives_the_same_metrics(local_campaign, tmp_path, capsys):
         got = json.loads(dest.read_text())
         assert {k: got[k] for k in row["metrics"]} == row["metrics"]
         assert got["campaign"]["params"] == row["params"] and got["campaign"]["passed"] == row["passed"]
-        assert set(got["solve_time_us"]) == {"median", "p99", "max"}
+        assert set(got["solver_call_us"]) == {"median", "p99", "max"} and got["flight_s"] > 0
         if extra:
             assert got["osqp_compared_steps"] == 0
         else:
@@ -233,10 +288,10 @@ def test_one_worker_gives_the_same_samples_as_two(local_campaign, campaign_toml,
 def test_killed_worker_every_sample_exactly_once(local_campaign, campaign_toml):
     from distributed import Client
     _, ref = local_campaign
-    controller = cp.nominal_controller(load_robot())
-    plan = cp.make_plan(cp.load_campaign(campaign_toml), SEED, float(SECONDS))
+    controller = sample.nominal_controller(load_robot())
+    plan = draws.make_plan(load_campaign(campaign_toml), SEED, float(SECONDS))
     killed = {}
-    with cp._local_cluster(2) as cluster, Client(cluster) as client:
+    with cluster._local_cluster(2) as local, Client(local) as client:
         pids = client.run(os.getpid)
 
         def kill_one(result, done):
@@ -246,12 +301,11 @@ def test_killed_worker_every_sample_exactly_once(local_campaign, campaign_toml):
                 os.kill(pids[addr], signal.SIGKILL)
                 killed.update(addr=addr, pid=pids[addr], running=len(client.processing()[addr]))
 
-        results = cp.run_samples(client, controller, plan, range(20), on_result=kill_one, progress=False)
+        results = cluster.run_samples(client, controller, plan, range(20), on_result=kill_one)
         assert killed and killed["running"] >= 1
         assert killed["pid"] not in client.run(os.getpid).values()
     indices = sorted(r["row"]["index"] for r in results)
     assert indices == list(range(20))          # every sample present exactly once
-    cp.check_complete(results, 20)
     assert _metrics_by_index([r["row"] for r in results]) == _metrics_by_index(ref["samples"])
 
 
@@ -291,9 +345,26 @@ def test_campaign_on_a_separately_started_scheduler(local_campaign, campaign_tom
         assert doc["run"]["scheduler"] == address and doc["run"]["workers"] >= 1
         two = _metrics_by_index(ref["samples"])
         assert _metrics_by_index(doc["samples"]) == {i: two[i] for i in range(6)}
+        # the scheduler goes away mid-campaign: the client says so in one line and keeps what finished
+        lost = tmp_path / "lost"
+        client = subprocess.Popen(_campaign_cmd(lost, campaign_toml, 200, "--scheduler", address),
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+        procs.append(client)
+        _wait_lines(lost / "samples.jsonl", 1 + 21, client)    # past the first progress line (every 10 %)
+        procs[0].kill()
+        _, err = client.communicate(timeout=120)
+        assert client.returncode == 2, err
+        last = err.strip().splitlines()[-1]
+        assert last.startswith("mpcgen: error: lost the Dask scheduler") and "rerun the same command" in last, err
+        assert "Traceback" not in err and "\r" not in err
+        assert "pass rate so far" in err               # progress lines in a pipe, no bar
+        kept = [json.loads(line)["row"] for line in (lost / "samples.jsonl").read_text().splitlines()[1:]]
+        assert len(kept) >= 21
+        assert all(_metrics_by_index([r])[r["index"]] == two[r["index"]] for r in kept if r["index"] in two)
     finally:
         for p in reversed(procs):
-            p.send_signal(signal.SIGTERM)
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
         for p in reversed(procs):
             try:
                 p.wait(timeout=30)
@@ -321,3 +392,96 @@ def test_rotor_lag_is_exact_and_stable_for_any_time_constant(config):
         np.testing.assert_allclose(coarse.rotor_force, expect, rtol=0, atol=1e-9)
         assert np.all(np.isfinite(coarse.state))
         assert np.abs(coarse.state - fine.state).max() <= rel * np.abs(fine.state).max(), lag
+
+
+# --------------------------------------------------------------------------- resumable, loss-free
+def _rows(out: Path) -> list[dict]:
+    return json.loads((out / "campaign.json").read_text())["samples"]
+
+
+def _campaign_cmd(out: Path, toml: Path, samples: int, *extra: str) -> list[str]:
+    return [str(Path(sys.executable).parent / "mpcgen"), "campaign", "--seed", str(SEED), "--seconds", SECONDS,
+            "--samples", str(samples), "--campaign-toml", str(toml), "--out", str(out), *extra]
+
+
+def _wait_lines(path: Path, lines: int, proc, deadline_s: float = 180.0) -> int:
+    deadline = time.monotonic() + deadline_s
+    while time.monotonic() < deadline and proc.poll() is None:
+        n = path.read_bytes().count(b"\n") if path.is_file() else 0
+        if n >= lines:
+            return n
+        time.sleep(0.01)
+    raise AssertionError(f"{path}: fewer than {lines} lines (client exit {proc.poll()})")
+
+
+def test_client_killed_with_sigkill_resumes_to_the_uninterrupted_rows(local_campaign, campaign_toml, tmp_path):
+    """The client process SIGKILLed after some samples finished (plus a torn last line, as a kill
+    mid-write leaves it); the same command then flies only the missing samples, and campaign.json's
+    rows equal the uninterrupted 20-sample run's."""
+    _, ref = local_campaign
+    out = tmp_path / "killed"
+    log = out / "samples.jsonl"
+    proc = subprocess.Popen(_campaign_cmd(out, campaign_toml, 20, "--workers", "1"), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        _wait_lines(log, 1 + 3, proc)              # the identity line and 3 samples
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)    # the orphaned local workers
+    assert proc.returncode == -signal.SIGKILL
+    lines = log.read_bytes().splitlines()
+    finished = len(lines) - 1
+    assert 3 <= finished < 20 and not (out / "campaign.json").exists()
+    with open(log, "ab") as fh:                    # a sample torn mid-write
+        fh.write(lines[-1][: len(lines[-1]) // 2])
+    assert _run(["--samples", "20", "--workers", "2", "--campaign-toml", str(campaign_toml), "--out", str(out)]) == 0
+    doc = json.loads((out / "campaign.json").read_text())
+    assert doc["run"]["from_log"] == finished and doc["run"]["flown"] == 20 - finished
+    assert doc["samples"] == ref["samples"]
+    assert doc["aggregate"] == ref["aggregate"]
+    assert len(log.read_bytes().splitlines()) == 21 and log.read_bytes().endswith(b"\n")
+
+
+def test_rerun_extends_and_another_campaign_is_refused(local_campaign, campaign_toml, tmp_path, capsys):
+    src, ref = local_campaign
+    out = tmp_path / "extend"
+    shutil.copytree(src, out)
+    log = (out / "samples.jsonl").read_bytes()
+    other_toml = tmp_path / "other.toml"
+    other_toml.write_text(campaign_toml.read_text().replace("yaw_deg = [0.0, 30.0]", "yaw_deg = [0.0, 20.0]"))
+    same = ["campaign", "--seconds", SECONDS, "--samples", "20", "--out", str(out)]
+    for args, words in ((["--seed", str(SEED + 1), "--campaign-toml", str(campaign_toml)], "another seed (seed 11)"),
+                        (["--seed", str(SEED), "--campaign-toml", str(other_toml)], "another campaign file"),
+                        (["--seed", str(SEED), "--campaign-toml", str(campaign_toml), "--horizon", "15"],
+                         "another controller")):
+        assert main(same + args) == 2
+        err = capsys.readouterr().err
+        assert words in err and err.count("\n") == 1 and "nothing was changed" in err, err
+        assert (out / "samples.jsonl").read_bytes() == log
+    # a larger --samples flies only the new samples; the first 20 rows stay as they were
+    assert _run(["--samples", "23", "--workers", "1", "--campaign-toml", str(campaign_toml), "--out", str(out)]) == 0
+    doc = json.loads((out / "campaign.json").read_text())
+    assert doc["run"]["flown"] == 3 and doc["run"]["from_log"] == 20
+    assert doc["samples"][:20] == ref["samples"]
+    assert [r["params"] for r in doc["samples"][20:]] == [draws.draw_parameters(load_campaign(campaign_toml), SEED, i)
+                                                          for i in (20, 21, 22)]
+
+
+def test_solver_folder_flies_through_the_loader(generated, campaign_toml, tmp_path):
+    from firmware_sim import solver as loader  # noqa: PLC0415
+    try:
+        loader.load(generated.out_dir).close()
+    except NotImplementedError as err:
+        pytest.skip(f"firmware_sim.solver.load is not implemented on this branch yet ({err})")
+    out = tmp_path / "from_folder"
+    assert _run(["--samples", "3", "--workers", "1", "--solver", str(generated.out_dir),
+                 "--campaign-toml", str(campaign_toml), "--out", str(out)]) == 0
+    assert json.loads((out / "campaign.json").read_text())["controller"]["solver_folder"] == str(generated.out_dir)
+
+
+def test_solver_with_robot_flags_is_one_line(tmp_path, capsys):
+    assert main(["campaign", "--solver", str(tmp_path), "--horizon", "15", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert "--horizon: not used with --solver" in err and err.count("\n") == 1

@@ -34,9 +34,9 @@ def test_simulate_reports_the_closed_loop(tmp_path):
     its = m["iterations"]
     assert 0 < its["max_first_0_5s"] == its["max"] < load_robot().solver.max_iter
     assert its["median_after_0_5s"] == 0 and its["median"] == 0
-    # microseconds per step: a solve through cffi cannot take under 0.1 us (seconds reported as us
+    # microseconds per step: a solver call through cffi cannot take under 0.1 us (seconds reported as us
     # would); the statistics are ordered
-    t = m["solve_time_us"]
+    t = m["solver_call_us"]
     assert 0.1 < t["median"] <= t["p99"] <= t["max"] < float("inf")
 
 
