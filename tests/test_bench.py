@@ -155,10 +155,6 @@ def test_solver_folder_runs_its_own_horizon_without_variants(tmp_path, config, m
 
 def test_solver_folder_with_the_real_loader(tmp_path):
     """The committed generated_c/pruning_robot through firmware_sim.solver.load."""
-    try:
-        solver_api.load("generated_c/pruning_robot").close()
-    except NotImplementedError as err:
-        pytest.skip(f"firmware_sim.solver.load is not implemented in this branch yet (the loader room): {err}")
     out = tmp_path / "b"
     assert main(["bench", "--solver", "generated_c/pruning_robot", "--steps", "20", "--repeats", "1",
                  "--solvers", "generated_f64,daqp", "--out", str(out)]) == 0

@@ -470,11 +470,6 @@ def test_rerun_extends_and_another_campaign_is_refused(local_campaign, campaign_
 
 
 def test_solver_folder_flies_through_the_loader(generated, campaign_toml, tmp_path):
-    from firmware_sim import solver as loader  # noqa: PLC0415
-    try:
-        loader.load(generated.out_dir).close()
-    except NotImplementedError as err:
-        pytest.skip(f"firmware_sim.solver.load is not implemented on this branch yet ({err})")
     out = tmp_path / "from_folder"
     assert _run(["--samples", "3", "--workers", "1", "--solver", str(generated.out_dir),
                  "--campaign-toml", str(campaign_toml), "--out", str(out)]) == 0

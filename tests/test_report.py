@@ -308,10 +308,6 @@ def test_solver_folder_is_flown_as_it_is(tmp_path, config, monkeypatch):
 
 
 def test_solver_folder_with_the_real_loader(tmp_path):
-    try:
-        solver_api.load("generated_c/pruning_robot").close()
-    except NotImplementedError as err:
-        pytest.skip(f"firmware_sim.solver.load is not implemented in this branch yet (the loader room): {err}")
     out = tmp_path / "rep"
     assert main(["report", "--out", str(out), "--solver", "generated_c/pruning_robot", "--seconds", "0.2",
                  "--scenarios", "tracking"]) == 0

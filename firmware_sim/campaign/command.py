@@ -65,11 +65,7 @@ def _controller(args: argparse.Namespace):
     from firmware_sim.campaign.sample import controller_of, nominal_controller  # noqa: PLC0415
     if args.solver:
         from firmware_sim.solver import from_args  # noqa: PLC0415
-        try:
-            loaded = from_args(args, tag="campaign")
-        except NotImplementedError as err:           # until firmware_sim.solver.load lands (issue 12)
-            raise ConfigError(f"--solver {args.solver}: this build cannot load a generated folder yet ({err})") from None
-        with loaded:
+        with from_args(args, tag="campaign") as loaded:
             return controller_of(loaded, {"solver_folder": str(Path(args.solver).resolve()), "robot_file": None,
                                           "horizon_override": None, "ts_override": None})
     robot = None if args.robot is None else str(Path(args.robot).resolve())
