@@ -107,7 +107,7 @@ def test_draws_of_the_shipped_campaign_follow_its_file():
     ("[plant]\nmass_scale = [0.0, 1.1]\n", "[plant] mass_scale: every value must be > 0"),
     ("[plant]\nwind = 3\n", "[plant] unknown key 'wind'"),
     ("[sensing]\ndelay_steps = [0, 2]\n", "whole control steps"),
-    ("[pass]\nmax_iterations = \"many\"\n", "expected \"cap\" or a whole number"),
+    ("[pass]\nmax_iterations = \"many\"\n", "expected \"cap\" or an integer"),
     ("[flight]\nseconds = 0.5\n", "more than 1 s"),
     ("[weather]\nrain = 1\n", "unknown table [weather]"),
 ])

@@ -1,19 +1,19 @@
 """The campaign file (campaign.toml): what varies from one flight to the next, and when a flight passes.
 
 All validation of a campaign file lives here (parse_campaign), one line per error naming the file,
-table and key, so it can later share a helper with the robot file's validation."""
+table and key, through the TOML-validation helper the robot file uses (codegen.tomlcheck)."""
 from __future__ import annotations
 
 import json
 import math
-import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
-from codegen.robot import ConfigError
+from codegen.tomlcheck import (ConfigError, WordOr, at_least, check_names, coerce, get_float, get_floats, ordered,
+                               read_toml)
 
 AXES = ("roll", "pitch", "yaw")
 
@@ -40,10 +40,12 @@ PARAMETERS: tuple[tuple[str, str, str, float, bool], ...] = (
     ("saw_yaw_deg", "saw", "yaw_deg", -180.0, False),
 )
 # Fixed (never drawn) keys of campaign.toml: table -> key -> kind.
+VEC3 = ("floats", 3)
 FIXED_KEYS = {
     "flight": {"scenario": "str", "seconds": "float", "series_interval_s": "float"},
-    "saw": {"start_s": "float", "stop_s": "float", "position_m": "vec3", "direction": "vec3"},
-    "pass": {"rms_error_deg": "vec3", "input_bound_violation_n": "float", "max_iterations": "cap"},
+    "saw": {"start_s": "float", "stop_s": "float", "position_m": VEC3, "direction": VEC3},
+    "pass": {"rms_error_deg": VEC3, "input_bound_violation_n": "float",
+             "max_iterations": WordOr("cap", "int")},
 }
 
 
@@ -95,58 +97,38 @@ def default_campaign_path() -> Path:
 
 
 def _parse_draw(where: str, value) -> Draw:
-    if isinstance(value, bool):
-        raise ConfigError(f"{where}: expected a number, [low, high] or {{ choice = [...] }}, got {value!r}")
-    if isinstance(value, (int, float)):
-        v = float(value)
-        if not math.isfinite(v):
-            raise ConfigError(f"{where}: {value} is not finite")
+    """A number (fixed), [low, high] (uniform) or { choice = [...] }."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        v = get_float(where, value)
         return Draw(v, v)
     if isinstance(value, list):
-        if len(value) != 2 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-            raise ConfigError(f"{where}: a range is [low, high] (two numbers), got {value!r}")
-        lo, hi = float(value[0]), float(value[1])
-        if not (math.isfinite(lo) and math.isfinite(hi)):
-            raise ConfigError(f"{where}: {value!r} is not finite")
-        if lo > hi:
-            raise ConfigError(f"{where}: low {lo:g} is above high {hi:g}")
+        lo, hi = get_floats(where, value, 2)
+        reason = ordered((lo, hi))
+        if reason:
+            raise ConfigError(f"{where}: {reason}")
         return Draw(lo, hi)
-    if isinstance(value, dict) and set(value) == {"choice"}:
-        vals = value["choice"]
-        if not isinstance(vals, list) or not vals or not all(
-                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in vals):
-            raise ConfigError(f"{where}: choice needs a non-empty list of finite numbers, got {vals!r}")
-        return Draw(choice=tuple(float(v) for v in vals))
+    if isinstance(value, dict):
+        check_names(value, ["choice"], lambda k: f"{where}: unknown key '{k}' in a choice")
+        return Draw(choice=get_floats(where, value.get("choice")))
     raise ConfigError(f"{where}: expected a number, [low, high] or {{ choice = [...] }}, got {value!r}")
 
 
 def _check_low(where: str, draw: Draw, lowest: float, strict: bool) -> None:
-    vals = draw.choice or (draw.low,)
-    bad = [v for v in vals if v < lowest or (strict and v == lowest)]
-    if bad:
-        op = ">" if strict else ">="
-        raise ConfigError(f"{where}: every value must be {op} {lowest:g}, got {bad[0]:g}")
+    reason = at_least(lowest, strict)(list(draw.choice or (draw.low,)))
+    if reason:
+        raise ConfigError(f"{where}: {reason}")
 
 
-def _fixed(where: str, kind: str, value):
-    if kind == "str":
-        if not isinstance(value, str) or not value:
-            raise ConfigError(f"{where}: expected a name, got {value!r}")
-        return value
-    if kind == "cap":
-        if value == "cap":
+def _fixed(where: str, kind, value):
+    out = coerce(where, kind, value)
+    if kind == "str" and not out:
+        raise ConfigError(f"{where}: expected a name, got {value!r}")
+    if isinstance(kind, WordOr):
+        if out == "cap":
             return None
-        if isinstance(value, int) and not isinstance(value, bool) and value >= 0:
-            return int(value)
-        raise ConfigError(f"{where}: expected \"cap\" or a whole number of iterations >= 0, got {value!r}")
-    if kind == "float":
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise ConfigError(f"{where}: expected a finite number, got {value!r}")
-        return float(value)
-    if (not isinstance(value, list) or len(value) != 3
-            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value)):
-        raise ConfigError(f"{where}: expected 3 finite numbers, got {value!r}")
-    return tuple(float(v) for v in value)
+        if out < 0:
+            raise ConfigError(f"{where}: expected \"cap\" or a whole number of iterations >= 0, got {value!r}")
+    return out
 
 
 def parse_campaign(raw: dict, shown: str = "campaign") -> CampaignSpec:
@@ -155,15 +137,12 @@ def parse_campaign(raw: dict, shown: str = "campaign") -> CampaignSpec:
     for _, table, key, _, _ in PARAMETERS:
         drawn_keys.setdefault(table, set()).add(key)
     tables = set(drawn_keys) | set(FIXED_KEYS)
+    check_names(raw, sorted(tables), lambda t: f"{shown}: unknown table [{t}]")
     for table, body in raw.items():
-        if table not in tables:
-            raise ConfigError(f"{shown}: unknown table [{table}]; known: {', '.join(sorted(tables))}")
         if not isinstance(body, dict):
             raise ConfigError(f"{shown}: [{table}] must be a table")
-        known = drawn_keys.get(table, set()) | set(FIXED_KEYS.get(table, {}))
-        for key in body:
-            if key not in known:
-                raise ConfigError(f"{shown}: [{table}] unknown key '{key}'; known: {', '.join(sorted(known))}")
+        known = sorted(drawn_keys.get(table, set()) | set(FIXED_KEYS.get(table, {})))
+        check_names(body, known, lambda k, t=table: f"{shown}: [{t}] unknown key '{k}'")
     for table in tables:
         for key in drawn_keys.get(table, set()) | set(FIXED_KEYS.get(table, {})):
             if key not in raw.get(table, {}):
@@ -199,22 +178,13 @@ def parse_campaign(raw: dict, shown: str = "campaign") -> CampaignSpec:
         record=json.loads(json.dumps(raw)))
 
 
-def _read_toml(path: Path, shown: str) -> dict:
-    if not path.is_file():
-        raise ConfigError(f"{shown}: campaign file not found")
-    try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
-        raise ConfigError(f"{shown}: not valid TOML: {err}") from None
-
-
 def load_campaign(path: str | Path | None = None) -> CampaignSpec:
     """The shipped campaign.toml, overridden key by key by the file at ``path`` if given."""
-    merged = _read_toml(default_campaign_path(), "campaign.toml")
+    merged = read_toml(default_campaign_path(), "campaign.toml", "campaign file")
     shown = "campaign.toml"
     if path is not None:
         shown = str(path)
-        user = _read_toml(Path(path), shown)
+        user = read_toml(Path(path), shown, "campaign file")
         for table, body in user.items():
             if not isinstance(body, dict):
                 raise ConfigError(f"{shown}: [{table}] must be a table")
