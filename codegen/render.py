@@ -111,6 +111,8 @@ def solver_settings(config: RobotConfig, qp, double: bool) -> tuple[AdmmSettings
                         eps_rel=s.eps_rel if double else s.eps_rel_float32, max_iter=s.max_iter, check_interval=s.check_interval,
                         rho_levels=s.rho_levels, adapt_interval=s.adapt_interval,
                         input_limit=input_limit(qp.prob, double, config.source))
+    soft = choose_soft_weight(qp)               # first: rho is tuned with the weight the solver ships
+    base = replace(base, soft_weight=soft.weight)
     if s.rho == "auto":
         choice = choose_rho(qp, base)
         settings = replace(base, rho_input=choice.rho_input, rho_state=choice.rho_state)
@@ -118,14 +120,10 @@ def solver_settings(config: RobotConfig, qp, double: bool) -> tuple[AdmmSettings
     else:
         settings = replace(base, rho_input=s.rho[0], rho_state=s.rho[1])
         note = ("set in the robot file (solver.rho).",)
-    settings = replace(settings, soft_weight=choose_soft_weight(qp, settings))
-    note = note + (f"soft state-bound weight {settings.soft_weight:g}: 10x the largest state multiplier on "
-                   "sampled QPs (exact penalty).",
-                   f"stopping test every {settings.check_interval} iteration(s) (solver.check_interval): its primal",
-                   "part comes with the iteration's forward pass, its dual part (two adjoint passes) is formed",
-                   "only when the primal part passes, at a rho step and at the cap. Spacing the dual part",
-                   "further was measured with the numpy twin (README, Performance): at most 3 % fewer",
-                   "operations on average and none on the worst step, so every iteration is tested.",)
+    note = note + soft.note + (
+        f"stopping test every {settings.check_interval} iteration(s) (solver.check_interval): its primal part",
+        "comes with the iteration's forward pass, its dual part (two adjoint passes) is formed only when",
+        "the primal part passes, at a rho step and at the cap.")
     return settings, note
 
 

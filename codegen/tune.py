@@ -1,5 +1,8 @@
 """Offline choices made at generation time: ρ (per row group) and the soft-penalty weight.
 
+Exact optima and multipliers come from DAQP (a dual active-set solver: exact on the active set
+it ends on), set up once per generation.
+
 The choice runs the ADMM on sampled QPs (deterministic seed, so generation stays
 byte-reproducible): random states of the `mpcgen check` distribution solved cold, and the same
 references flown from hover, solved warm step after step; the candidate with the fewest
@@ -24,8 +27,9 @@ class QpInstance:
     ref: np.ndarray      # deviation reference, H×nx
 
 
-def sample_instances(prob: MpcProblem, count: int, seed: int) -> list[QpInstance]:
-    """The `mpcgen check` distribution: states uniform within 50 % of the state bounds; a set-point
+def sample_instances(prob: MpcProblem, count: int, seed: int, state_range: float = 0.5) -> list[QpInstance]:
+    """The `mpcgen check` distribution: states uniform within ``state_range`` × the state bounds
+    (default 50 %, `mpcgen check --state-range`); a set-point
     reference constant over the horizon, its first half of the states (the angles, for the
     attitude model) uniform within 25 % of their bounds and the rest (rates) zero.  On the
     pruning robot nearly every such QP has active bounds (the yaw authority is small), so the
@@ -34,7 +38,7 @@ def sample_instances(prob: MpcProblem, count: int, seed: int) -> list[QpInstance
     out = []
     half = prob.nx // 2
     for _ in range(count):
-        x0 = rng.uniform(0.5 * prob.x_min, 0.5 * prob.x_max)
+        x0 = rng.uniform(state_range * prob.x_min, state_range * prob.x_max)
         r = np.zeros(prob.nx)
         r[:half] = rng.uniform(0.25 * prob.x_min[:half], 0.25 * prob.x_max[:half])
         out.append(QpInstance(x0=x0, ref=np.tile(r, (prob.horizon, 1))))
@@ -45,15 +49,18 @@ def ladder_inverses(qp: CondensedQP, settings: AdmmSettings) -> list[np.ndarray]
     """K⁻¹ for every ρ level (dense; offline use only)."""
     prob = qp.prob
     out = []
+    scale = input_rho_scale(prob)
     for f in rho_ladder(settings):
-        rho = row_rho(prob, settings, f)
+        rho = row_rho(prob, settings, f, scale)
         out.append(np.linalg.inv(qp.P + settings.sigma * np.eye(prob.n) + qp.C.T @ (rho[:, None] * qp.C)))
     return out
 
 
-def row_rho(prob: MpcProblem, settings: AdmmSettings, factor: float) -> np.ndarray:
-    """ρ of every constraint row at one ladder level, as build_admm_data lays it out."""
-    return np.concatenate([np.tile(settings.rho_input * factor * input_rho_scale(prob), prob.horizon),
+def row_rho(prob: MpcProblem, settings: AdmmSettings, factor: float, scale: np.ndarray | None = None) -> np.ndarray:
+    """ρ of every constraint row at one ladder level, as build_admm_data lays it out (``scale``:
+    :func:`input_rho_scale`, computed when not given)."""
+    scale = input_rho_scale(prob) if scale is None else scale
+    return np.concatenate([np.tile(settings.rho_input * factor * scale, prob.horizon),
                            np.full(prob.nx * prob.horizon, settings.rho_state * factor)])
 
 
@@ -67,7 +74,8 @@ def admm_dense(qp: CondensedQP, settings: AdmmSettings, q: np.ndarray, l: np.nda
     n = prob.n
     C, P = qp.C, qp.P
     Kinvs = ladder_inverses(qp, settings) if Kinvs is None else Kinvs
-    rhos = [row_rho(prob, settings, f) for f in rho_ladder(settings)]      # once per call, not per iteration
+    scale = input_rho_scale(prob)
+    rhos = [row_rho(prob, settings, f, scale) for f in rho_ladder(settings)]      # once per call, not per iteration
     rho_invs = [1.0 / r for r in rhos]
     level = settings.rho_levels // 2 if level is None else level
     a, w = settings.alpha, settings.soft_weight
@@ -123,23 +131,34 @@ class RhoChoice:
     note: tuple[str, ...]
 
 
-class _ExactQp:
-    """OSQP at eps 1e-10 with polishing: the exact optimum of a condensed QP (offline)."""
+class ExactQp:
+    """The exact optimum of the hard condensed QP and its multipliers (offline), by DAQP's dual
+    active-set method: it ends on an active set whose KKT system it solves, so the answer is
+    exact to rounding (stationarity ~1e-12 here), where OSQP needs thousands of iterations at
+    eps 1e-10 on this ill-conditioned QP (0.1 s per QP at H = 20, 14 s at H = 100).  One
+    workspace is set up with P and Γ and re-used (warm active set) for every q, l, u.
+
+    ``__call__`` returns (U, y) with y the multipliers of the rows of C = [I; Γ] (OSQP's sign:
+    y > 0 on an active upper bound), or None when the hard QP is infeasible."""
 
     def __init__(self, qp: CondensedQP):
-        import osqp  # noqa: PLC0415 -- offline only
-        import scipy.sparse as sps  # noqa: PLC0415
+        import daqp  # noqa: PLC0415 -- offline only
+        from ctypes import c_int  # noqa: PLC0415
+        self.n = qp.prob.n
         q, l, u = qp.vectors(np.zeros(qp.prob.nx), np.zeros((qp.prob.horizon, qp.prob.nx)))
-        self.solver = osqp.OSQP()
-        with quiet_stdout():
-            self.solver.setup(sps.csc_matrix(np.triu(qp.P)), q, sps.csc_matrix(qp.C), l, u, eps_abs=1e-10,
-                              eps_rel=1e-10, max_iter=200000, polishing=True, verbose=False)
+        self.model = daqp.Model()
+        flag, _ = self.model.setup(np.ascontiguousarray(qp.P), q, np.ascontiguousarray(qp.C[self.n:]),
+                                   u.copy(), l.copy(), np.zeros(l.size, dtype=c_int))
+        if flag < 0:
+            raise RuntimeError(f"DAQP setup failed (exit flag {flag})")
 
     def __call__(self, q, l, u):
-        self.solver.update(q=q, l=l, u=u)
-        with quiet_stdout():
-            res = self.solver.solve(raise_error=False)
-        return res.x if res.info.status == "solved" else None
+        self.model.update(f=np.ascontiguousarray(q), bupper=np.ascontiguousarray(u),
+                          blower=np.ascontiguousarray(l))
+        x, _, flag, info = self.model.solve()
+        if flag != 1:
+            return None
+        return np.asarray(x, dtype=float), np.asarray(info["lam"], dtype=float)
 
 
 def _is_active(qp: CondensedQP, Pinv: np.ndarray, q, l, u) -> bool:
@@ -170,14 +189,14 @@ def tuning_set(qp: CondensedQP, samples: int, seed: int):
       (measured on the paper's closed loop, README "How rho is chosen")."""
     prob = qp.prob
     Pinv = np.linalg.inv(qp.P)
-    exact = _ExactQp(qp)
+    exact = ExactQp(qp)
     seqs = []
     for inst in sample_instances(prob, 4 * samples, seed):
         q, l, u = qp.vectors(inst.x0, inst.ref)
         if _is_active(qp, Pinv, q, l, u):
-            U = exact(q, l, u)
-            if U is not None:
-                seqs.append([(q, l, u, U, True)])
+            sol = exact(q, l, u)
+            if sol is not None:
+                seqs.append([(q, l, u, sol[0], True)])
         if len(seqs) == samples:
             break
     for inst in sample_instances(prob, samples // 2, seed + 1):
@@ -185,9 +204,10 @@ def tuning_set(qp: CondensedQP, samples: int, seed: int):
         for _ in range(FLIGHT_STEPS):
             q, l, u = qp.vectors(x, inst.ref)
             active = _is_active(qp, Pinv, q, l, u)
-            U = exact(q, l, u) if active else -Pinv @ q     # inactive: the unconstrained optimum is exact
-            if U is None:
+            sol = exact(q, l, u) if active else (-Pinv @ q, None)   # inactive: the unconstrained optimum is exact
+            if sol is None:
                 break
+            U = sol[0]
             seq.append((q, l, u, U, active))
             x = prob.A @ x + prob.B @ U[:prob.nu]
         if any(active for *_, active in seq):
@@ -258,17 +278,39 @@ def choose_rho(qp: CondensedQP, base: AdmmSettings, samples: int = 12, seed: int
     return RhoChoice(ru, rx, int(worst), mean, active_count, note)
 
 
-def choose_soft_weight(qp: CondensedQP, settings: AdmmSettings, samples: int = 24, seed: int = 3) -> float:
-    """The ℓ1 weight w: 10× the largest state multiplier seen on sampled feasible QPs (and at
-    least 1e3).  Exact penalty theory: any w above the optimal multipliers' ∞-norm reproduces
-    the hard-constrained solution when that is feasible."""
-    s = replace(settings, soft_weight=1e12, max_iter=20000, eps_abs=1e-7, eps_rel=1e-7)
-    largest = 0.0
-    Kinvs = ladder_inverses(qp, s)
-    for inst in sample_instances(qp.prob, samples, seed):
-        q, l, u = qp.vectors(inst.x0, inst.ref)
-        _, _, ok, y, _ = admm_dense(qp, s, q, l, u, Kinvs)
-        if ok:
-            largest = max(largest, float(np.abs(y[qp.prob.n:]).max()))
-    w = max(1e3, 10.0 * largest)
-    return float(f"{w:.1e}")
+SOFT_WEIGHT_MARGIN = 10.0      # w over the largest sampled state multiplier
+SOFT_WEIGHT_SAMPLES = 200
+SOFT_WEIGHT_SEED = 4           # disjoint from the rho tuning's (2, 3) and `mpcgen check`'s (0, 33)
+
+
+@dataclass(frozen=True)
+class SoftWeightChoice:
+    weight: float
+    largest_multiplier: float
+    feasible: int
+    samples: int
+    note: tuple[str, ...]
+
+
+def choose_soft_weight(qp: CondensedQP, samples: int = SOFT_WEIGHT_SAMPLES, seed: int = SOFT_WEIGHT_SEED,
+                       margin: float = SOFT_WEIGHT_MARGIN) -> SoftWeightChoice:
+    """The exact-penalty weight w of the soft state rows.  With w above the ∞-norm of the state
+    multipliers of the hard QP's optimum, the soft QP has the hard QP's solution whenever the
+    hard QP is feasible (exact ℓ1 penalty).  The multipliers are taken exactly (DAQP's active
+    set) on the hard QPs of states uniform over the *full* state bounds (the widest states
+    a feasible QP can start from; references as in the check distribution), and w is
+    ``margin`` × the largest, rounded up to two digits."""
+    exact = ExactQp(qp)
+    n = qp.prob.n
+    largest, feasible = 0.0, 0
+    for inst in sample_instances(qp.prob, samples, seed, state_range=1.0):
+        sol = exact(*qp.vectors(inst.x0, inst.ref))
+        if sol is not None:
+            feasible += 1
+            largest = max(largest, float(np.abs(sol[1][n:]).max()))
+    w = margin * largest if largest > 0 else 1.0
+    w = float(np.ceil(w / 10.0 ** np.floor(np.log10(w) - 1)) * 10.0 ** np.floor(np.log10(w) - 1))
+    note = (f"soft state-bound weight {w:g}: {margin:g}x the largest state multiplier ({largest:.3g}) of the",
+            f"hard QP's exact optimum (DAQP) over {feasible} feasible of {samples} states uniform within the full",
+            f"state bounds (seed {seed}): an exact l1 penalty, so a feasible QP gets the hard answer.")
+    return SoftWeightChoice(w, largest, feasible, samples, note)
