@@ -90,56 +90,113 @@ def run_simulate(args: argparse.Namespace) -> int:
 
 
 def add_check_arguments(p: argparse.ArgumentParser) -> None:
+    from firmware_sim.solver import add_solver_argument  # noqa: PLC0415
     add_robot_arguments(p)
+    add_solver_argument(p)
     p.add_argument("--samples", type=int, default=200, metavar="N")
+    p.add_argument("--state-range", type=float, default=0.5, metavar="F",
+                   help="states uniform within F x the state bounds (default 0.5; above 1 some QPs are infeasible)")
     p.add_argument("--eps", type=float, metavar="E", help="eps_abs = eps_rel = E (default: the robot file's)")
     p.add_argument("--max-iter", type=int, metavar="K", help="iteration cap (default: the robot file's)")
-    p.add_argument("--float", dest="float_type", choices=("float", "double"), default="double")
+    p.add_argument("--float", dest="float_type", choices=("float", "double", "both"),
+                   help="float type of the generated C (default double; with --solver, the folder's)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", required=True, metavar="FILE")
 
 
-def run_check(args: argparse.Namespace) -> int:
+def _check_one(loaded, samples: int, seed: int, state_range: float) -> dict:
+    """The generated solver against OSQP on ``samples`` random states: a sample whose hard QP OSQP
+    solves is compared with that optimum, one whose hard QP OSQP finds primal infeasible with OSQP
+    on the soft formulation the solver implements (its SOFT_WEIGHT); every C answer counts,
+    the ones stopped at the iteration cap included."""
     from codegen.condense import condense  # noqa: PLC0415
     from codegen.tune import sample_instances  # noqa: PLC0415
     from firmware_sim.sil.loop import OsqpOracle  # noqa: PLC0415
+    from firmware_sim.sil.soft_oracle import SoftOsqpOracle  # noqa: PLC0415
+    solver, prob, settings = loaded.solver, loaded.problem, loaded.settings
+    qp = condense(prob)
+    hard, soft = OsqpOracle(qp, eps=1e-10), None
+    diff = {"feasible": 0.0, "infeasible": 0.0}
+    count = {"feasible": 0, "infeasible": 0, "uncompared": 0}
+    its, active, statuses, osqp_statuses = [], 0, {}, {}
+    for inst in sample_instances(prob, samples, seed, state_range=state_range):
+        solver.reset()
+        _, info = solver.solve(inst.x0 + prob.x_trim, inst.ref + prob.x_trim)
+        statuses[info.status_name] = statuses.get(info.status_name, 0) + 1
+        its.append(info.iterations)
+        U_ref, ostatus, y = hard.solve(inst.x0, inst.ref)
+        kind = "feasible"
+        if ostatus != "solved":
+            U_ref = None
+            if ostatus.startswith("primal infeasible"):
+                soft = soft or SoftOsqpOracle(qp, settings["soft_weight"])
+                U_ref, ostatus = soft.solve(inst.x0, inst.ref)
+                kind, ostatus = "infeasible", ("soft " + ostatus)
+        key = "osqp_" + ostatus.replace(" ", "_")
+        osqp_statuses[key] = osqp_statuses.get(key, 0) + 1
+        if U_ref is None:
+            count["uncompared"] += 1
+            continue
+        count[kind] += 1
+        if kind == "feasible":
+            active += bool(np.abs(y).max() > 1e-6)
+        err = float(np.abs(solver.input_sequence() - prob.u_trim - U_ref).max())
+        diff[kind] = max(diff[kind], err if np.isfinite(err) else np.inf)
+    return {"samples": samples, "state_range": state_range, "seed": seed,
+            "eps_abs": settings["eps_abs"], "eps_rel": settings["eps_rel"], "max_iter": settings["max_iter"],
+            "soft_weight": settings["soft_weight"], "folder": str(loaded.folder) if loaded.scratch is None else None,
+            "max_abs_diff": max(diff.values()), "max_abs_diff_feasible": diff["feasible"],
+            "max_abs_diff_infeasible": diff["infeasible"], "feasible": count["feasible"],
+            "infeasible": count["infeasible"], "uncompared": count["uncompared"],
+            "capped": statuses.get("max_iter", 0), "max_iterations": int(max(its)),
+            "median_iterations": float(np.median(its)),
+            "active_fraction": active / count["feasible"] if count["feasible"] else 0.0,
+            "status_counts": statuses, "osqp_status_counts": osqp_statuses}
+
+
+def run_check(args: argparse.Namespace) -> int:
+    from firmware_sim.solver import from_args, obtain  # noqa: PLC0415
     if args.samples <= 0:
         raise ConfigError(f"--samples {args.samples}: must be positive")
-    config = config_from_args(args)
+    if not (np.isfinite(args.state_range) and args.state_range > 0):
+        raise ConfigError(f"--state-range {args.state_range}: must be positive")
+    if args.solver:
+        given = [f"--{k.replace('_', '-')}" for k in ("robot", "horizon", "ts", "eps", "max_iter")
+                 if getattr(args, k) is not None]
+        if given:
+            raise ConfigError(f"--solver {args.solver}: a generated folder fixes its robot and settings; "
+                              f"drop {', '.join(given)} or generate a folder with them")
+        if args.float_type is not None:
+            raise ConfigError(f"--solver {args.solver}: the folder fixes the float type; drop --float")
+        float_types: tuple[str | None, ...] = (None,)
+    else:
+        float_types = ("double", "float") if args.float_type == "both" else (args.float_type or "double",)
     changes = {}
     if args.eps is not None:
         if not args.eps > 0:
             raise ConfigError(f"--eps {args.eps}: must be positive")
         changes.update(eps_abs=args.eps, eps_rel=args.eps, eps_abs_float32=args.eps, eps_rel_float32=args.eps)
     if args.max_iter is not None:
+        if args.max_iter <= 0:
+            raise ConfigError(f"--max-iter {args.max_iter}: must be positive")
         changes["max_iter"] = args.max_iter
-    if changes:
-        config = config.replace("solver", **changes)
-    solver, prob, scratch = build_solver(config, args.float_type, tag="check")
-    try:
-        oracle = OsqpOracle(condense(prob), eps=1e-10)
-        worst, its, active, statuses = 0.0, [], 0, {}
-        for inst in sample_instances(prob, args.samples, args.seed):
-            solver.reset()
-            _, info = solver.solve(inst.x0 + prob.x_trim, inst.ref + prob.x_trim)
-            U_ref, ostatus, y = oracle.solve(inst.x0, inst.ref)
-            statuses[info.status_name] = statuses.get(info.status_name, 0) + 1
-            its.append(info.iterations)
-            if U_ref is None:
-                statuses["osqp_" + ostatus.replace(" ", "_")] = statuses.get("osqp_" + ostatus, 0) + 1
-                continue
-            active += bool(np.abs(y).max() > 1e-6)
-            worst = max(worst, float(np.abs(solver.input_sequence() - prob.u_trim - U_ref).max()))
-    finally:
-        shutil.rmtree(scratch, ignore_errors=True)
-    settings = solver.context["settings"]
-    report = {"samples": args.samples, "eps_abs": settings["eps_abs"], "eps_rel": settings["eps_rel"],
-              "float": args.float_type, "max_abs_diff": worst, "max_iterations": int(max(its)),
-              "median_iterations": float(np.median(its)), "active_fraction": active / args.samples,
-              "status_counts": statuses}
+    config = config_from_args(args).replace("solver", **changes) if changes else None
+    by_float = {}
+    for ft in float_types:
+        loaded = obtain(config, ft, tag="check") if config is not None else from_args(args, ft, tag="check")
+        with loaded:
+            section = _check_one(loaded, args.samples, args.seed, args.state_range)
+        name = "double" if loaded.solver.double else "float"
+        by_float[name] = section
+        print(f"check ({name}): {args.samples} samples within {args.state_range:g} x the state bounds, "
+              f"max |U_C - U_OSQP| = {section['max_abs_diff']:.3e} N ({section['feasible']} feasible, "
+              f"{section['infeasible']} infeasible -> soft optimum, {section['uncompared']} not compared), "
+              f"max iterations {section['max_iterations']}, capped {section['capped']}, "
+              f"statuses {section['status_counts']}")
+    report = {"float": "both" if len(by_float) > 1 else next(iter(by_float)), "by_float": by_float}
+    if len(by_float) == 1:
+        report.update(next(iter(by_float.values())))
     write_json(args.json, report)
-    print(f"check: {args.samples} samples, max |U_C - U_OSQP| = {worst:.3e} N, max iterations {max(its)}, "
-          f"active fraction {active / args.samples:.2f}, statuses {statuses}")
     return 0
 
 
