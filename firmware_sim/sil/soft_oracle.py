@@ -6,7 +6,9 @@ the QP over (U, s):
 
     min ½UᵀPU + qᵀU + w·1ᵀs   s.t.   l_u ≤ U ≤ u_u,   ΓU + s ≥ l_x,   ΓU − s ≤ u_x,   s ≥ 0,
 
-solved here by OSQP to 1e-10 with polishing (an independent solver on an independently written
+solved here by OSQP to 1e-10 with polishing, an answer taken only when the polish succeeded
+(at most 20,000 iterations: with w ~ 1e6 OSQP often does not converge, and the sample is then
+reported as not compared) (an independent solver on an independently written
 formulation; `mpcgen check` compares the C with it on the samples whose hard QP is infeasible).
 """
 from __future__ import annotations
@@ -33,7 +35,7 @@ class SoftOsqpOracle:
         q, l, u = self._vectors(np.zeros(qp.prob.nx), np.zeros((qp.prob.horizon, qp.prob.nx)))
         self.solver = osqp.OSQP()
         with quiet_stdout():
-            self.solver.setup(P, q, self.A, l, u, eps_abs=eps, eps_rel=eps, polishing=True, max_iter=200000,
+            self.solver.setup(P, q, self.A, l, u, eps_abs=eps, eps_rel=eps, polishing=True, max_iter=20000,
                               verbose=False, polish_refine_iter=10)
 
     def _vectors(self, x0_dev, ref_dev):
@@ -53,6 +55,8 @@ class SoftOsqpOracle:
             res = self.solver.solve(raise_error=False)
         if res.info.status != "solved" or res.x is None or not np.all(np.isfinite(res.x)):
             return None, res.info.status
+        if res.info.status_polish != 1:       # ADMM residuals alone do not pin U on this QP: the
+            return None, "unpolished"         # polished active-set solve does, or no comparison
         return res.x[:self.qp.prob.n].reshape(self.qp.prob.horizon, self.qp.prob.nu), res.info.status
 
     def objective(self, x0_dev: np.ndarray, ref_dev: np.ndarray, U_dev: np.ndarray) -> float:
