@@ -4,8 +4,8 @@ Exact optima and multipliers come from DAQP (a dual active-set solver: exact on 
 it ends on), set up once per generation.
 
 The choice runs the ADMM on sampled QPs (deterministic seed, so generation stays
-byte-reproducible): random states of the `mpcgen check` distribution solved cold, and the same
-references flown from hover, solved warm step after step; the candidate with the fewest
+byte-reproducible): random states of the `mpcgen check` distribution solved cold, and flights
+from hover to references drawn with the next seed, solved warm step after step; the candidate with the fewest
 iterations in the worst case wins (a flight computer's period has to hold the worst step).
 For speed it uses :func:`admm_dense`, the same iteration written with the dense condensed
 matrices (K⁻¹, Γ, P); a test checks it against the Riccati reference.
@@ -181,7 +181,7 @@ def tuning_set(qp: CondensedQP, samples: int, seed: int):
 
     - ``samples`` QPs with an active bound from :func:`sample_instances` (the `mpcgen check`
       distribution: states within 50 % of their bounds), each solved cold;
-    - flights: the first ``samples // 2`` references of that distribution flown from hover, five
+    - flights: ``samples // 2`` references of that distribution drawn with ``seed + 1`` flown from hover, five
       steps of the linear model driven by the exact optimum's first input, solved warm in order
       (as the flight computer does; steps whose unconstrained optimum is feasible take the exact
       shortcut).  These are the constrained steps a set-point change or take-off gives; without

@@ -4,7 +4,9 @@ Oracles: OSQP at eps 1e-10 with polishing (hard QP) and the generated C itself t
 the fitted values are checked on samples the tuning did not see (tuning seeds 2, 3, 4; `mpcgen
 check`'s 0 and 33; here 5 and 41).
 """
+import itertools
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +14,7 @@ import pytest
 
 from codegen.cli import main
 from codegen.condense import condense, problem_from_config
-from codegen.robot import load_robot
+from codegen.robot import default_robot_path, load_robot
 from codegen.tune import ExactQp, choose_soft_weight, sample_instances
 from firmware_sim.sil.loop import OsqpOracle
 
@@ -97,24 +99,41 @@ def test_check_refuses_solver_with_settings_in_one_line(tmp_path, monkeypatch, c
 
 # Representative cases of the issue's bars (the full matrix: `make test-full`): the C against OSQP
 # at the default tolerances, double within 1e-3 N and float within 1e-2 N, every sample solved.
-CASES = [("heavy_saw", 10, "double"), ("heavy_saw", 20, "float"), ("light_agile", 20, "double"),
-         ("light_agile", 10, "float")]
+FULL = bool(os.environ.get("MPCGEN_TEST_FULL"))
+CASES = ([(r, h, f, s) for r, h, f, s in itertools.product(("default",) + TEST_ROBOTS, (10, 20), ("double", "float"), (0, 33))]
+         if FULL else [("heavy_saw", 10, "double", 33), ("heavy_saw", 20, "float", 33),
+                       ("light_agile", 20, "double", 33), ("light_agile", 10, "float", 33)])
+SAMPLES = 200 if FULL else 25
 
 
-@pytest.mark.parametrize("name, horizon, float_type", CASES)
-def test_check_on_an_unseen_robot(tmp_path, name, horizon, float_type):
-    m = _check(tmp_path, "--robot", str(ROBOTS / f"{name}.toml"), "--horizon", str(horizon), "--samples", "25",
-               "--float", float_type, "--seed", "33")
-    assert m["status_counts"] == {"solved": 25}
-    assert m["feasible"] == 25
+def _robot_file(name: str) -> str:
+    return str(default_robot_path() if name == "default" else ROBOTS / f"{name}.toml")
+
+
+@pytest.mark.parametrize("name, horizon, float_type, seed", CASES)
+def test_check_on_an_unseen_robot(tmp_path, name, horizon, float_type, seed):
+    m = _check(tmp_path, "--robot", _robot_file(name), "--horizon", str(horizon), "--samples", str(SAMPLES),
+               "--float", float_type, "--seed", str(seed))
+    assert m["status_counts"] == {"solved": SAMPLES}
+    assert m["feasible"] == SAMPLES
     assert m["max_abs_diff"] <= (1e-3 if float_type == "double" else 1e-2)
 
 
-@pytest.mark.parametrize("name, horizon, float_type", [("heavy_saw", 20, "double"), ("light_agile", 10, "float")])
-def test_simulate_on_an_unseen_robot(tmp_path, name, horizon, float_type):
+def _scenarios() -> list[str]:
+    from firmware_sim.sil.scenarios import load_scenarios  # noqa: PLC0415
+    return sorted(load_scenarios())
+
+
+SIM_CASES = ([(r, h, f, sc) for r, h, f in itertools.product(("default",) + TEST_ROBOTS, (10, 20), ("double", "float"))
+              for sc in _scenarios()] if FULL
+             else [("heavy_saw", 20, "double", "cutting_y"), ("light_agile", 10, "float", "cutting_y")])
+
+
+@pytest.mark.parametrize("name, horizon, float_type, scenario", SIM_CASES)
+def test_simulate_on_an_unseen_robot(tmp_path, name, horizon, float_type, scenario):
     out = tmp_path / "sim.json"
-    assert main(["simulate", "--robot", str(ROBOTS / f"{name}.toml"), "--horizon", str(horizon), "--float",
-                 float_type, "--seconds", "1", "--scenario", "cutting_y", "--json", str(out)]) == 0
+    assert main(["simulate", "--robot", _robot_file(name), "--horizon", str(horizon), "--float",
+                 float_type, "--seconds", "10" if FULL else "3", "--scenario", scenario, "--json", str(out)]) == 0
     m = json.loads(out.read_text())
     assert m["input_bound_violation"] == 0.0
     assert m["osqp_max_abs_diff"] is not None and m["osqp_max_abs_diff"] <= 1e-2
