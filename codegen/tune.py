@@ -279,38 +279,54 @@ def choose_rho(qp: CondensedQP, base: AdmmSettings, samples: int = 12, seed: int
 
 
 SOFT_WEIGHT_MARGIN = 10.0      # w over the largest sampled state multiplier
-SOFT_WEIGHT_SAMPLES = 200
+SOFT_WEIGHT_SAMPLES = 100
 SOFT_WEIGHT_SEED = 4           # disjoint from the rho tuning's (2, 3) and `mpcgen check`'s (0, 33)
+SOFT_WEIGHT_FLOOR = 1e3        # w never below this (the soft rows stay stiff for tiny multipliers)
 
 
 @dataclass(frozen=True)
 class SoftWeightChoice:
     weight: float
-    largest_multiplier: float
-    feasible: int
-    samples: int
+    largest_multiplier: float      # over the check distribution (0.5 x the bounds)
+    covered: float                 # fraction of feasible full-range states whose multipliers are below w
+    tail: float                    # the largest multiplier over the full-range states
     note: tuple[str, ...]
+
+
+def _state_multipliers(qp: CondensedQP, exact: "ExactQp", samples: int, seed: int, state_range: float) -> list[float]:
+    n = qp.prob.n
+    out = []
+    for inst in sample_instances(qp.prob, samples, seed, state_range=state_range):
+        sol = exact(*qp.vectors(inst.x0, inst.ref))
+        if sol is not None:
+            out.append(float(np.abs(sol[1][n:]).max()))
+    return out
 
 
 def choose_soft_weight(qp: CondensedQP, samples: int = SOFT_WEIGHT_SAMPLES, seed: int = SOFT_WEIGHT_SEED,
                        margin: float = SOFT_WEIGHT_MARGIN) -> SoftWeightChoice:
     """The exact-penalty weight w of the soft state rows.  With w above the ∞-norm of the state
-    multipliers of the hard QP's optimum, the soft QP has the hard QP's solution whenever the
-    hard QP is feasible (exact ℓ1 penalty).  The multipliers are taken exactly (DAQP's active
-    set) on the hard QPs of states uniform over the *full* state bounds (the widest states
-    a feasible QP can start from; references as in the check distribution), and w is
-    ``margin`` × the largest, rounded up to two digits."""
+    multipliers of the hard QP's optimum, the soft QP has the hard QP's solution (exact ℓ1
+    penalty).  No finite w does this for every feasible state: the multipliers grow without
+    bound as a state approaches the edge of feasibility, and ADMM on a QP whose state rows
+    cannot be met needs on the order of w / (ρ · violation) iterations for its multipliers to
+    reach w, so a large w makes states outside the bounds slow.  The rule: ``margin`` × the
+    largest exact multiplier (DAQP's active set) over states of the `mpcgen check` distribution
+    (0.5 × the bounds), at least SOFT_WEIGHT_FLOOR, rounded up to two digits; the fraction of
+    feasible states over the *full* bounds that it covers is measured and recorded."""
     exact = ExactQp(qp)
-    n = qp.prob.n
-    largest, feasible = 0.0, 0
-    for inst in sample_instances(qp.prob, samples, seed, state_range=1.0):
-        sol = exact(*qp.vectors(inst.x0, inst.ref))
-        if sol is not None:
-            feasible += 1
-            largest = max(largest, float(np.abs(sol[1][n:]).max()))
-    w = margin * largest if largest > 0 else 1.0
-    w = float(np.ceil(w / 10.0 ** np.floor(np.log10(w) - 1)) * 10.0 ** np.floor(np.log10(w) - 1))
-    note = (f"soft state-bound weight {w:g}: {margin:g}x the largest state multiplier ({largest:.3g}) of the",
-            f"hard QP's exact optimum (DAQP) over {feasible} feasible of {samples} states uniform within the full",
-            f"state bounds (seed {seed}): an exact l1 penalty, so a feasible QP gets the hard answer.")
-    return SoftWeightChoice(w, largest, feasible, samples, note)
+    inner = _state_multipliers(qp, exact, samples, seed, 0.5)
+    full = _state_multipliers(qp, exact, samples, seed + 1, 1.0)
+    largest = max(inner, default=0.0)
+    w = max(SOFT_WEIGHT_FLOOR, margin * largest)
+    step = 10.0 ** np.floor(np.log10(w) - 1)
+    w = float(np.ceil(w / step) * step)
+    covered = float(np.mean([m < w for m in full])) if full else 1.0
+    tail = max(full, default=0.0)
+    note = (f"soft state-bound weight {w:g}: max({SOFT_WEIGHT_FLOOR:g}, {margin:g}x the largest state multiplier, "
+            f"{largest:.3g}, of",
+            f"the hard QP's exact optimum (DAQP) over {len(inner)} feasible states within 0.5x the bounds, seed {seed}).",
+            f"Over {len(full)} feasible states within the full bounds (seed {seed + 1}) it covers {100 * covered:.0f} %:",
+            f"the rest (multipliers up to {tail:.3g}, near the edge of feasibility) get a soft answer",
+            "that trades a small state-bound violation for input effort.")
+    return SoftWeightChoice(w, largest, covered, tail, note)

@@ -55,17 +55,23 @@ def test_exact_qp_agrees_with_osqp():
 
 @pytest.mark.parametrize("name", TEST_ROBOTS)
 def test_soft_weight_exceeds_the_multipliers_of_unseen_feasible_states(name):
-    """The exact-penalty weight must exceed every state multiplier a feasible state needs: checked
-    with OSQP's multipliers on states over the full bounds that the choice did not sample."""
+    """The exact-penalty weight must exceed every state multiplier of the check distribution:
+    checked with OSQP's multipliers on states the choice did not sample; and the full-range
+    coverage it records is what OSQP measures on unseen full-range states (± sampling)."""
     qp = _qp(name, 10)
-    w = choose_soft_weight(qp).weight
+    choice = choose_soft_weight(qp)
     osqp = OsqpOracle(qp, eps=1e-10)
-    largest = 0.0
-    for inst in sample_instances(qp.prob, 60, seed=41, state_range=1.0):
+    largest, full = 0.0, []
+    for inst in sample_instances(qp.prob, 60, seed=41):
+        U, status, y = osqp.solve(inst.x0, inst.ref)
+        assert status == "solved"
+        largest = max(largest, float(np.abs(y[qp.prob.n:]).max()))
+    assert largest > 0 and choice.weight > largest
+    for inst in sample_instances(qp.prob, 60, seed=42, state_range=1.0):
         U, status, y = osqp.solve(inst.x0, inst.ref)
         if status == "solved":
-            largest = max(largest, float(np.abs(y[qp.prob.n:]).max()))
-    assert largest > 0 and w > largest
+            full.append(float(np.abs(y[qp.prob.n:]).max()) < choice.weight)
+    assert abs(np.mean(full) - choice.covered) <= 0.15
 
 
 def _check(tmp_path, *argv):
