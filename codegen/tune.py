@@ -16,7 +16,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .osqp_quiet import quiet_stdout
 from .admm import AdmmSettings, adapt_level, input_rho_scale, rho_ladder
 from .condense import CondensedQP, MpcProblem
 

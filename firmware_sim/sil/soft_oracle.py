@@ -58,12 +58,3 @@ class SoftOsqpOracle:
         if res.info.status_polish != 1:       # ADMM residuals alone do not pin U on this QP: the
             return None, "unpolished"         # polished active-set solve does, or no comparison
         return res.x[:self.qp.prob.n].reshape(self.qp.prob.horizon, self.qp.prob.nu), res.info.status
-
-    def objective(self, x0_dev: np.ndarray, ref_dev: np.ndarray, U_dev: np.ndarray) -> float:
-        """The soft objective ½UᵀPU + qᵀU + w·Σ dist(ΓU, [l, u]) of any input sequence."""
-        q, l, u = self.qp.vectors(x0_dev, ref_dev)
-        U = np.asarray(U_dev).ravel()
-        n = self.qp.prob.n
-        v = self.qp.Gamma @ U
-        dist = np.maximum(0.0, np.maximum(v - u[n:], l[n:] - v))
-        return float(0.5 * U @ self.qp.P @ U + q @ U + self.w * dist.sum())
