@@ -117,6 +117,7 @@ def _check_one(loaded, samples: int, seed: int, state_range: float) -> dict:
     qp = condense(prob)
     hard, soft = OsqpOracle(qp, eps=1e-10), None
     diff = {"feasible": 0.0, "infeasible": 0.0}
+    solved_diff = 0.0                       # over the samples the C calls solved (the exact-weight bar)
     count = {"feasible": 0, "infeasible": 0, "uncompared": 0}
     its, active, statuses, osqp_statuses = [], 0, {}, {}
     for inst in sample_instances(prob, samples, seed, state_range=state_range):
@@ -141,12 +142,15 @@ def _check_one(loaded, samples: int, seed: int, state_range: float) -> dict:
         if kind == "feasible":
             active += bool(np.abs(y).max() > 1e-6)
         err = float(np.abs(solver.input_sequence() - prob.u_trim - U_ref).max())
-        diff[kind] = max(diff[kind], err if np.isfinite(err) else np.inf)
+        err = err if np.isfinite(err) else np.inf
+        diff[kind] = max(diff[kind], err)
+        if info.status_name == "solved":
+            solved_diff = max(solved_diff, err)
     return {"samples": samples, "state_range": state_range, "seed": seed,
             "eps_abs": settings["eps_abs"], "eps_rel": settings["eps_rel"], "max_iter": settings["max_iter"],
             "soft_weight": settings["soft_weight"], "folder": str(loaded.folder) if loaded.scratch is None else None,
             "max_abs_diff": max(diff.values()), "max_abs_diff_feasible": diff["feasible"],
-            "max_abs_diff_infeasible": diff["infeasible"], "feasible": count["feasible"],
+            "max_abs_diff_infeasible": diff["infeasible"], "max_abs_diff_solved": solved_diff, "feasible": count["feasible"],
             "infeasible": count["infeasible"], "uncompared": count["uncompared"],
             "capped": statuses.get("max_iter", 0), "max_iterations": int(max(its)),
             "median_iterations": float(np.median(its)),

@@ -92,6 +92,7 @@ def test_check_counts_every_status_under_one_key(tmp_path):
         assert section["feasible"] + section["infeasible"] + section["uncompared"] == 12
         assert section["infeasible"] + section["uncompared"] > 0       # 1.2 x the bounds: some infeasible
         assert section["capped"] == section["status_counts"].get("max_iter", 0)
+        assert section["max_abs_diff_solved"] <= section["max_abs_diff"]
 
 
 @pytest.mark.parametrize("argv", [["--eps", "1e-8"], ["--max-iter", "100"], ["--robot", "x.toml"], ["--float", "float"]])
