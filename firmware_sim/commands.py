@@ -24,16 +24,6 @@ def _parse_x0(text: str | None) -> tuple[float, ...] | None:
     return vals
 
 
-def build_solver(config, float_type: str | None = None, tag: str = "sil", **overrides):
-    """(CompiledSolver, MpcProblem, scratch folder) of ``config`` generated into a scratch folder;
-    the caller removes the folder.  A thin wrapper over firmware_sim.solver.obtain for the
-    commands not yet on the loader."""
-    # removed at integration
-    from firmware_sim.solver import obtain  # noqa: PLC0415
-    loaded = obtain(config, float_type, tag, **overrides)
-    return loaded.solver, loaded.problem, loaded.scratch
-
-
 def add_simulate_arguments(p: argparse.ArgumentParser) -> None:
     from firmware_sim.solver import add_solver_argument  # noqa: PLC0415
     add_robot_arguments(p)

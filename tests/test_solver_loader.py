@@ -168,9 +168,6 @@ def test_pil_flies_a_host_float_folder_on_the_m4f(generated_float, tmp_path, cap
 
 
 def test_committed_folder_is_described_by_its_problem_file(config):
-    if not (COMMITTED / "mpc_problem.json").exists():
-        pytest.skip("generated_c/pruning_robot has no mpc_problem.json yet: the integrator regenerates it "
-                    "(`make regenerate`) and removes this skip")
     from codegen.condense import problem_from_config
     loaded = load(COMMITTED)
     assert_same_problem(problem_from_config(config), loaded.problem)

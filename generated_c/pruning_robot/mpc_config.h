@@ -5,6 +5,10 @@
 #ifndef MPC_CONFIG_H
 #define MPC_CONFIG_H
 
+#ifdef __cplusplus
+extern "C" {
+#endif
+
 #define MPC_TARGET "host"
 #define MPC_FLOAT_IS_DOUBLE 1
 typedef double mpc_float;
@@ -18,6 +22,12 @@ typedef double mpc_float;
 #define MPC_NU_PACKED 21       /* NU*(NU+1)/2, packed symmetric NU x NU */
 #define MPC_NX_PACKED 21       /* NX*(NX+1)/2, packed symmetric NX x NX */
 #define MPC_TS 0.01          /* sample time, s */
+
+/* Actuator bounds and trim (absolute, N), one entry per input: brace initialisers, e.g.
+ * static const mpc_float lo[MPC_NU] = MPC_U_LO_ABS;  every command lies in [lo, hi]. */
+#define MPC_U_LO_ABS {0.00000000000000000e+00, 0.00000000000000000e+00, 0.00000000000000000e+00, 0.00000000000000000e+00, -3.00000000000000000e+01, -3.00000000000000000e+01}
+#define MPC_U_HI_ABS {8.00000000000000000e+01, 8.00000000000000000e+01, 8.00000000000000000e+01, 8.00000000000000000e+01, 3.00000000000000000e+01, 3.00000000000000000e+01}
+#define MPC_U_TRIM {3.89667999999999992e+01, 3.89667999999999992e+01, 3.89667999999999992e+01, 3.89667999999999992e+01, 0.00000000000000000e+00, 0.00000000000000000e+00}
 
 /* ADMM settings (eqs 11-14, 33) */
 #define MPC_MAX_ITER 2000        /* iteration cap: bounds the worst-case run time */
@@ -39,12 +49,18 @@ typedef double mpc_float;
  * 4 flights from hover to its references (seed 2, eps_abs 1e-07,
  * eps_rel 1e-08): worst 105 iterations, mean 48.9, worst error 1.7e-05 N
  * against the exact optimum (target 0.005 N).
- * soft state-bound weight 1000: 10x the largest state multiplier on sampled QPs (exact penalty).
- * stopping test every 1 iteration(s) (solver.check_interval): its primal
- * part comes with the iteration's forward pass, its dual part (two adjoint passes) is formed
- * only when the primal part passes, at a rho step and at the cap. Spacing the dual part
- * further was measured with the numpy twin (README, Performance): at most 3 % fewer
- * operations on average and none on the worst step, so every iteration is tested.
+ * soft state-bound weight 1000: max(1000, 10x the largest state multiplier, 46.6, of
+ * the hard QP's exact optimum (DAQP) over 100 feasible states within 0.5x the bounds, seed 4).
+ * Over 95 feasible states within the full bounds (seed 5) it covers 93 %:
+ * the rest (multipliers up to 3.26e+05, near the edge of feasibility) get a soft answer
+ * that trades a small state-bound violation for input effort.
+ * stopping test every 1 iteration(s) (solver.check_interval): its primal part
+ * comes with the iteration's forward pass, its dual part (two adjoint passes) is formed only when
+ * the primal part passes, at a rho step and at the cap.
  */
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif /* MPC_CONFIG_H */

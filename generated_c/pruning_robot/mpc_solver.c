@@ -18,6 +18,11 @@
  */
 #include <float.h>            /* FLT_MAX, DBL_MAX (freestanding: no libc) */
 
+/* The NaN / Inf checks are IEEE comparisons that -ffast-math (-ffinite-math-only) may fold away. */
+#if defined(__FAST_MATH__) || (defined(__FINITE_MATH_ONLY__) && __FINITE_MATH_ONLY__)
+#error "mpc_solver.c needs IEEE floating point: do not compile it with -ffast-math or -ffinite-math-only"
+#endif
+
 #include "mpc_solver.h"
 #include "mpc_data.h"
 
@@ -47,7 +52,7 @@ static struct {
     real y_x[NXH];      /* dual, state rows */
     real c[NXH];        /* 2 Qbar (Phi x0 - R), per stage */
     real q[N];          /* q = Gamma' c (formed only when ADMM runs) */
-    real free[NXH];     /* free response Phi x0 (deviation) */
+    real x_free[NXH];   /* free response Phi x0 (deviation) */
     real lo_x[NXH];     /* state-row lower bounds, shifted by the free response */
     real hi_x[NXH];     /* state-row upper bounds, shifted by the free response */
     real d[N];          /* Riccati feed-forward terms d_k of the current solve */
@@ -182,7 +187,7 @@ static void free_response(void)
     const real *xf = ws.x0;
     int k, i;
     for (k = 0; k < H; ++k) {
-        real *restrict fk = ws.free + k * NX;
+        real *restrict fk = ws.x_free + k * NX;
         real *restrict ck = ws.c + k * NX;
         zero(fk, NX);
         acc_mt_x(fk, mpc_A_T, xf, NX, NX);
@@ -529,8 +534,10 @@ static int finish(int status, int iterations, real prim, real dual, real objecti
                   mpc_float u[NU], mpc_info *info)
 {
     int i;
-    for (i = 0; i < NU; ++i) {
-        u[i] = ws.u_out[i];
+    if (u) {
+        for (i = 0; i < NU; ++i) {
+            u[i] = ws.u_out[i];
+        }
     }
     if (info) {
         info->status = status;
@@ -554,7 +561,8 @@ static int safe_command(int status, int iterations, mpc_float u[NU], mpc_info *i
 }
 
 int mpc_solve_trace(const mpc_float x0[NX], const mpc_float ref[NXH],
-                    mpc_float u[NU], mpc_info *info, mpc_float *cost_trace)
+                    mpc_float u[NU], mpc_info *info,
+                    mpc_float *cost_trace, int cost_trace_len)
 {
     const real limit = (real)MPC_INPUT_LIMIT;
     const real eps_abs = (real)MPC_EPS_ABS, eps_rel = (real)MPC_EPS_REL;
@@ -564,7 +572,11 @@ int mpc_solve_trace(const mpc_float x0[NX], const mpc_float ref[NXH],
     int accepted = 0;
     int k, i, it;
 
-    /* Reject NaN, Inf and huge values before any arithmetic: each test is false for NaN. */
+    /* Reject missing arguments, then NaN, Inf and huge values before any arithmetic: each
+     * test is false for NaN.  Nothing is written through a NULL u (finish checks it). */
+    if (!x0 || !ref || !u) {
+        return safe_command(MPC_INVALID_INPUT, 0, u, info);
+    }
     for (i = 0; i < NX; ++i) {
         if (!(x0[i] >= -limit && x0[i] <= limit)) {
             return safe_command(MPC_INVALID_INPUT, 0, u, info);
@@ -612,7 +624,7 @@ int mpc_solve_trace(const mpc_float x0[NX], const mpc_float ref[NXH],
         for (it = 1; it <= MPC_MAX_ITER; ++it) {
             admm_iteration(&prim, &pscale);
             iterations = it;
-            if (cost_trace) {
+            if (cost_trace && it <= cost_trace_len) {
                 for (k = 0; k < H; ++k) {
                     for (i = 0; i < NU; ++i) {
                         ws.xt[k * NU + i] = clampr(ws.x[k * NU + i], mpc_u_min[i], mpc_u_max[i]);
@@ -650,7 +662,7 @@ int mpc_solve_trace(const mpc_float x0[NX], const mpc_float ref[NXH],
     }
     if (accepted) {
         for (i = 0; i < NXH; ++i) {
-            ws.gxt[i] += ws.free[i];      /* predicted states of the accepted optimum */
+            ws.gxt[i] += ws.x_free[i];      /* predicted states of the accepted optimum */
         }
         cost = objective_of(ws.xt, ws.gxt);
     } else {
@@ -676,5 +688,5 @@ int mpc_solve_trace(const mpc_float x0[NX], const mpc_float ref[NXH],
 int mpc_solve(const mpc_float x0[NX], const mpc_float ref[NXH],
               mpc_float u[NU], mpc_info *info)
 {
-    return mpc_solve_trace(x0, ref, u, info, ((mpc_float *)0));
+    return mpc_solve_trace(x0, ref, u, info, ((mpc_float *)0), 0);
 }

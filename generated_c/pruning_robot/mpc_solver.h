@@ -3,17 +3,26 @@
  *
  * Static memory only: one workspace per solver, no heap.  Not reentrant.
  * States, references and commands are absolute (the solver works in deviations from the
- * trim internally).  Every status returns a finite command inside the actuator bounds.
+ * trim internally).  Every status returns a finite command inside the actuator bounds
+ * (MPC_U_LO_ABS .. MPC_U_HI_ABS in mpc_config.h).
+ * mpc_solver.c must be compiled with IEEE floating point: it refuses -ffast-math.
  */
 #ifndef MPC_SOLVER_H
 #define MPC_SOLVER_H
 
 #include "mpc_config.h"
 
+#ifdef __cplusplus
+extern "C" {
+#endif
+
 #define MPC_SOLVED 0          /* converged to eq (33) tolerances (or exact unconstrained optimum) */
 #define MPC_MAX_ITER_REACHED 1 /* iteration cap hit: command is the last iterate, clamped */
-#define MPC_INVALID_INPUT 2   /* NaN, Inf or |value| > MPC_INPUT_LIMIT: safe command, no iteration */
+#define MPC_INVALID_INPUT 2   /* NULL x0/ref/u, NaN, Inf or |value| > MPC_INPUT_LIMIT: safe command, no iteration */
 #define MPC_NUMERICAL_ERROR 3 /* non-finite iterate: safe command, warm start cleared */
+
+/* Entries a cost trace can receive: a buffer of this length holds the trace of any solve. */
+#define MPC_COST_TRACE_LEN MPC_MAX_ITER
 
 typedef struct {
     int status;               /* one of MPC_SOLVED ... MPC_NUMERICAL_ERROR */
@@ -25,19 +34,26 @@ typedef struct {
 
 /* Solve the MPC for the measured state x0[NX] and the reference r_1..r_H (ref[k*NX + i] is
  * state i of r_{k+1}); writes the first command u[NU] (absolute) and, if info is not NULL, the
- * solve's info.  Returns info's status. */
+ * solve's info (info may be NULL).  Returns the status.  A NULL x0, ref or u is
+ * MPC_INVALID_INPUT: nothing is written through it, the input sequence is the safe command. */
 int mpc_solve(const mpc_float x0[MPC_NX], const mpc_float ref[MPC_NXH],
               mpc_float u[MPC_NU], mpc_info *info);
 
-/* As mpc_solve; if cost_trace is not NULL it receives the eq (9) cost of every ADMM iterate
- * (info->iterations entries, at most MPC_MAX_ITER). */
+/* As mpc_solve; if cost_trace is not NULL it receives the eq (9) cost of the first
+ * min(iterations, cost_trace_len) ADMM iterates and nothing beyond them.  A buffer of
+ * MPC_COST_TRACE_LEN entries holds every iterate; cost_trace_len <= 0 records nothing. */
 int mpc_solve_trace(const mpc_float x0[MPC_NX], const mpc_float ref[MPC_NXH],
-                    mpc_float u[MPC_NU], mpc_info *info, mpc_float *cost_trace);
+                    mpc_float u[MPC_NU], mpc_info *info,
+                    mpc_float *cost_trace, int cost_trace_len);
 
-/* The whole input sequence of the last solve, absolute, U[k*NU + j] (N entries). */
+/* The whole input sequence of the last solve, absolute, U[k*NU + j] (MPC_N entries). */
 const mpc_float *mpc_input_sequence(void);
 
 /* Clear the warm start: the next solve starts cold. */
 void mpc_reset(void);
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif /* MPC_SOLVER_H */
