@@ -33,8 +33,11 @@ def add_bench_arguments(p: argparse.ArgumentParser) -> None:
                    help="closed-loop steps recorded per horizon (default 1000 = the paper's 10 s)")
     p.add_argument("--repeats", type=int, default=5, metavar="R",
                    help="timed passes over the sequence; each step's time is its median over them (default 5)")
-    p.add_argument("--scenario", default="pulse",
+    p.add_argument("--scenario", default=None,
                    help="scenario flown to record the QPs (default pulse: tracking + pulse torques)")
+    p.add_argument("--scenarios", metavar="LIST",
+                   help="comma-separated scenarios (e.g. tracking,sawing): every solver on each one's sequence, "
+                        "the JSON under scenarios.NAME (replaces --scenario)")
     p.add_argument("--solvers", metavar="LIST", help=f"subset of {','.join(SOLVER_NAMES)} (default all; with "
                    "--solver: all but the other float type)")
     p.add_argument("--pil", action="store_true",
@@ -71,8 +74,19 @@ def spec_from_args(args: argparse.Namespace) -> tuple[BenchSpec, object]:
         raise ConfigError(f"--steps {args.steps}: must be positive")
     if args.repeats < 1:
         raise ConfigError(f"--repeats {args.repeats}: must be positive")
+    scenarios = None
+    if args.scenarios is not None:
+        if args.scenario is not None:
+            raise ConfigError("--scenario and --scenarios: give one of them")
+        scenarios = tuple(parse_list(args.scenarios, "--scenarios", str))
+        for name in scenarios:
+            try:
+                scenario(name)
+            except KeyError as err:
+                raise ConfigError(f"--scenarios: {err.args[0]}") from None
+    name = args.scenario or "pulse"
     try:
-        scenario(args.scenario)
+        scenario(name)
     except KeyError as err:
         raise ConfigError(f"--scenario: {err.args[0]}") from None
     config = None
@@ -104,7 +118,7 @@ def spec_from_args(args: argparse.Namespace) -> tuple[BenchSpec, object]:
         raise ConfigError(f"the host compiler {host_compiler()} is not installed (Debian package gcc)")
     solvers = tuple(n for n in SOLVER_NAMES if n in solvers)
     return BenchSpec(horizons=horizons, solvers=solvers, steps=args.steps, repeats=args.repeats,
-                     scenario=args.scenario, pil=args.pil, out=out, json=json_path,
+                     scenario=scenarios[0] if scenarios else name, scenarios=scenarios, pil=args.pil, out=out, json=json_path,
                      solver_folder=Path(folder) if folder else None, command=_command_line()), config
 
 

@@ -3,7 +3,7 @@ the text is read from that dict, so the Markdown and the JSON cannot disagree.""
 from __future__ import annotations
 
 from .adapters.osqp_codegen import RHO_GRID
-from .spec import SOLVER_LABELS, SOLVER_NAMES, TOLERANCE
+from .spec import SOLVER_LABELS, SOLVER_NAMES, TOLERANCE, png_name, scenario_view
 
 
 def fmt_us(v: float) -> str:
@@ -23,6 +23,8 @@ def fmt_it(stats: dict) -> str:
 
 
 def markdown(report: dict, png_name: str, json_name: str) -> str:
+    if "scenarios" in report:
+        return _scenarios_markdown(report, json_name)
     m = report["machine"]
     hs = sorted(report["horizons"], key=int)
     generated_rounds = report.get("generated_rounds", 1)
@@ -63,10 +65,67 @@ def markdown(report: dict, png_name: str, json_name: str) -> str:
             lines.append(f"| {h} | {SOLVER_LABELS[name]} | {med} | {fmt_us(s['p99_us'])} | {fmt_us(s['max_us'])} | "
                          f"{fmt_it(s['iterations'])} | {s['max_error']:.1e} | {s['within_tol']:.3f} |")
     lines += ["", f"![solve time against horizon]({png_name})", ""]
-    lines += _goals(report, hs) + _cap(report, hs) + _osqp_rho(report, hs) + _pil(report) + ["## Caveats", ""]
+    lines += _constrained(report, hs) + _goals(report, hs) + _cap(report, hs) + _osqp_rho(report, hs) + _pil(report) + ["## Caveats", ""]
     lines += [f"- {c}" for c in report["caveats"]]
     lines.append("")
     return "\n".join(lines)
+
+
+def _scenarios_markdown(report: dict, json_name: str) -> str:
+    """``--scenarios``: a summary of the constrained steps of every scenario, then each
+    scenario's full section (the single-scenario text, its headings one level down)."""
+    names = list(report["scenarios"])
+    lines = ["# Benchmarks", "",
+             f"Written by `mpcgen bench` ({report['command']}); the numbers are those of `{json_name}` from the same "
+             f"run, scenarios {', '.join(f'`{n}`' for n in names)} (`scenarios.NAME` in the JSON).", "",
+             "## Constrained steps of every scenario (an active bound at the exact optimum)", "",
+             "| scenario | H | solver | constrained steps | median µs | p99 µs | max µs | iterations median / p99 / "
+             "max |", "|---|---|---|---:|---:|---:|---:|---|"]
+    for name in names:
+        for h, hz in sorted(report["scenarios"][name]["horizons"].items(), key=lambda kv: int(kv[0])):
+            lines += [f"| {name} | {h} | {row}" for row in _constrained_rows(hz["solvers"])]
+    lines.append("")
+    for name in names:
+        view = scenario_view(report, name)
+        body = markdown(view, png_name(report, name), json_name).splitlines()
+        body = [("#" + line if line.startswith("## ") else line) for line in body[3:]]   # drop the run's title
+        lines += [f"## Scenario `{name}`", ""] + body
+    return "\n".join(lines) + "\n"
+
+
+def _constrained_rows(sol: dict) -> list[str]:
+    rows = []
+    for name in SOLVER_NAMES:
+        c = sol.get(name, {}).get("constrained")
+        if not c or not c["steps"]:
+            continue
+        med, p99, mx = (fmt_us(c[k]) for k in ("median_us", "p99_us", "max_us"))
+        if "internal_median_us" in c:
+            med += f" (internal {fmt_us(c['internal_median_us'])})"
+            p99 += f" ({fmt_us(c['internal_p99_us'])})"
+            mx += f" ({fmt_us(c['internal_max_us'])})"
+        rows.append(f"{SOLVER_LABELS[name]} | {c['steps']} | {med} | {p99} | {mx} | {fmt_it(c['iterations'])} |")
+    return rows
+
+
+def _constrained(report: dict, hs: list[str]) -> list[str]:
+    lines = ["## Constrained steps only", "",
+             "The steps whose exact optimum has an active bound (`constrained` per solver in the JSON); the "
+             "activity line gives the share of steps with an input bound active and how often the active set "
+             "changes from one constrained step to the next (firmware_sim/bench/activity.py).", "",
+             "| H | solver | constrained steps | median µs | p99 µs | max µs | iterations median / p99 / max |",
+             "|---|---|---:|---:|---:|---:|---|"]
+    notes = []
+    for h in hs:
+        hz = report["horizons"][h]
+        lines += [f"| {h} | {row}" for row in _constrained_rows(hz["solvers"])]
+        a = hz.get("activity")
+        if a:
+            notes.append(f"- H = {h}: input bound active on {100 * a['input_active_fraction']:.1f} % of the steps, "
+                         f"any bound on {100 * a['active_fraction']:.1f} %; the active set changes on "
+                         f"{100 * a['change_fraction']:.1f} % of the constrained steps; hard QP feasible on every "
+                         f"step: {'yes' if a['feasible'] else 'no'}.")
+    return lines + [""] + notes + [""]
 
 
 def _goals(report: dict, hs: list[str]) -> list[str]:
@@ -180,6 +239,8 @@ def _pil(report: dict) -> list[str]:
 
 def table(report: dict) -> str:
     """The short table printed on stdout at the end of a run."""
+    if "scenarios" in report:
+        return "\n".join(f"scenario {name}\n" + table(scenario_view(report, name)) for name in report["scenarios"])
     rows = [f"{'H':>3} {'solver':<27} {'median us':>10} {'p99 us':>10} {'max us':>10} {'it med/p99/max':>16} "
             f"{'max err N':>10} {'within':>7}"]
     for h in sorted(report["horizons"], key=int):

@@ -10,7 +10,7 @@ from codegen.output import write_files, write_text_atomically
 
 from .markdown import markdown
 from .plot import time_vs_horizon_png
-from .spec import MD_NAME, PNG_NAME
+from .spec import MD_NAME, PNG_NAME, png_name, scenario_view
 
 
 def publish(report: dict, out_dir: Path, json_path: Path) -> list[Path]:
@@ -21,12 +21,16 @@ def publish(report: dict, out_dir: Path, json_path: Path) -> list[Path]:
     except ValueError:
         json_rel = str(json_path)
     text = json.dumps(report, indent=2) + "\n"
-    files: dict[str, str | bytes] = {MD_NAME: markdown(report, PNG_NAME, json_rel),
-                                     PNG_NAME: time_vs_horizon_png(report)}
+    files: dict[str, str | bytes] = {MD_NAME: markdown(report, PNG_NAME, json_rel)}
+    if "scenarios" in report:
+        for name in report["scenarios"]:
+            files[png_name(report, name)] = time_vs_horizon_png(scenario_view(report, name))
+    else:
+        files[PNG_NAME] = time_vs_horizon_png(report)
     inside = not json_rel.startswith("..") and not os.path.isabs(json_rel)
     if inside:
         files[json_rel] = text
     write_files(out_dir, files)
     if not inside:
         write_text_atomically(json_path, text, "--json")
-    return [out_dir / MD_NAME, out_dir / PNG_NAME, json_path]
+    return [out_dir / MD_NAME, *(out_dir / f for f in files if f.endswith(".png")), json_path]

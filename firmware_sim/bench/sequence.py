@@ -139,8 +139,10 @@ def record_from_folder(loaded, scenario_name: str, steps: int) -> Sequence:
 class Exact:
     U: np.ndarray                  # steps × n, deviation from trim
     active: np.ndarray             # steps, bool: some bound active at the optimum
-    source: list[str]              # per step: "daqp" or "osqp"
+    source: list[str]              # per step: "daqp" or "osqp" ("none": infeasible, only with strict=False)
     osqp_cross_check: float        # worst |U_daqp − U_osqp| over the active steps
+    active_set: np.ndarray = None  # steps × m, int8: −1 lower / +1 upper bound active at the optimum, 0 not
+    feasible: np.ndarray = None    # steps, bool: the hard QP (hard state bounds) has a solution
 
     @property
     def active_fraction(self) -> float:
@@ -155,7 +157,13 @@ def daqp_problem(qp):
     return H, A, sense
 
 
-def exact_solutions(seq: Sequence) -> Exact:
+def _signs(mult: np.ndarray, threshold: float) -> np.ndarray:
+    return (np.sign(mult) * (np.abs(mult) > threshold)).astype(np.int8)
+
+
+def exact_solutions(seq: Sequence, strict: bool = True) -> Exact:
+    """The exact optimum of every step's hard QP.  ``strict``: a step neither DAQP nor OSQP
+    solves is an error; otherwise it is marked infeasible (U = NaN) and the rest goes on."""
     import daqp  # noqa: PLC0415
     from firmware_sim.sil.loop import OsqpOracle  # noqa: PLC0415
     qp, prob = seq.qp, seq.prob
@@ -163,6 +171,8 @@ def exact_solutions(seq: Sequence) -> Exact:
     oracle = None
     U = np.zeros((seq.steps, prob.n))
     active = np.zeros(seq.steps, dtype=bool)
+    active_set = np.zeros((seq.steps, prob.m), dtype=np.int8)
+    feasible = np.ones(seq.steps, dtype=bool)
     source = []
     cross = 0.0
     for k in range(seq.steps):
@@ -173,18 +183,31 @@ def exact_solutions(seq: Sequence) -> Exact:
         ok = flag == 1 and np.all(np.isfinite(x))
         if ok:
             U[k], src = x, "daqp"
-            active[k] = bool(np.abs(lam).max() > 0.0) if lam.size else False
+            active_set[k] = _signs(lam, 0.0)
+            active[k] = bool(active_set[k].any())
+        if not strict and flag == -1:
+            # DAQP certifies primal infeasibility (a dual ray); OSQP would spend its whole
+            # iteration limit on it at eps 1e-10
+            U[k], feasible[k] = np.nan, False
+            source.append("none")
+            continue
         if not ok or active[k]:
             if oracle is None:
                 oracle = OsqpOracle(qp, eps=1e-10)
             U_osqp, status, y = oracle.solve(x0, r)
             if not ok:
+                if U_osqp is None and not strict:
+                    U[k], feasible[k] = np.nan, False
+                    source.append("none")
+                    continue
                 if U_osqp is None:
                     raise BenchError(f"H={seq.horizon} step {k}: neither DAQP (exit {flag}) nor OSQP ({status}) "
                                      "solved the QP exactly")
                 U[k], src = U_osqp.ravel(), "osqp"
-                active[k] = bool(np.abs(y).max() > 1e-8)
+                active_set[k] = _signs(np.asarray(y), 1e-8)
+                active[k] = bool(active_set[k].any())
             elif U_osqp is not None:
                 cross = max(cross, float(np.abs(U_osqp.ravel() - x).max()))
         source.append(src)
-    return Exact(U=U, active=active, source=source, osqp_cross_check=cross)
+    return Exact(U=U, active=active, source=source, osqp_cross_check=cross, active_set=active_set,
+                 feasible=feasible)

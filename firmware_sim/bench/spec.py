@@ -62,6 +62,7 @@ class BenchSpec:
     json: Path                         # the results
     solver_folder: Path | None = None  # --solver DIR: benchmark this generated folder
     command: str = "mpcgen bench"
+    scenarios: tuple[str, ...] | None = None   # --scenarios: the report's scenarios.NAME layout
 
 
 def parse_list(text: str, flag: str, convert, allowed=None) -> list:
@@ -102,3 +103,16 @@ def solvers_for_folder(requested: tuple[str, ...] | None, double: bool) -> tuple
         raise ConfigError(f"--solvers {other}: the --solver folder is a {'float64' if double else 'float32'} "
                           f"solver ({own}); bench generates no other variant when --solver is given")
     return requested
+
+
+def scenario_view(report: dict, name: str) -> dict:
+    """One scenario of a ``--scenarios`` report in the single-scenario layout (what the Markdown,
+    the plot and the caveats read)."""
+    view = {k: v for k, v in report.items() if k != "scenarios"}
+    view.update(report["scenarios"][name])
+    return view
+
+
+def png_name(report: dict, name: str | None = None) -> str:
+    """The PNG of one scenario (``--scenarios``) or of the run."""
+    return PNG_NAME if name is None or "scenarios" not in report else PNG_NAME.replace(".png", f"_{name}.png")

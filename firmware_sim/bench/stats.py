@@ -33,11 +33,31 @@ def summarise(result: Result, exact: Exact) -> dict:
         "active_steps": {"median_us": float(np.median(per_step_us[exact.active])) if exact.active.any() else None,
                          "max_iterations": int(it[exact.active].max()) if exact.active.any() else None},
     }
-    if result.internal_ns is not None:
-        internal = np.median(result.internal_ns, axis=0) / 1e3
+    internal = np.median(result.internal_ns, axis=0) / 1e3 if result.internal_ns is not None else None
+    if internal is not None:
         out["internal_median_us"] = float(np.median(internal))
         out["internal_p99_us"] = float(np.percentile(internal, 99))
+        out["internal_max_us"] = float(internal.max())
+    out["constrained"] = constrained(per_step_us, it, internal, exact.active)
     out.update(result.extra)
+    return out
+
+
+def constrained(per_step_us: np.ndarray, iterations: np.ndarray, internal_us: np.ndarray | None,
+                active: np.ndarray) -> dict:
+    """The statistics over the constrained steps only (an active bound at the exact optimum)."""
+    active = np.asarray(active, dtype=bool)
+    out: dict = {"steps": int(active.sum())}
+    if not active.any():
+        return out
+    med, p99, mx = spread(per_step_us[active])
+    it = iterations[active]
+    out.update({"median_us": med, "p99_us": p99, "max_us": mx,
+                "iterations": {"median": float(np.median(it)), "p99": float(np.percentile(it, 99)),
+                               "max": int(it.max())}})
+    if internal_us is not None:
+        imed, ip99, imx = spread(internal_us[active])
+        out.update({"internal_median_us": imed, "internal_p99_us": ip99, "internal_max_us": imx})
     return out
 
 

@@ -35,7 +35,7 @@ def add_report_arguments(p: argparse.ArgumentParser) -> None:
 
 def _parse_scenarios(text: str | None, known: dict) -> list:
     if text is None:
-        return list(known.values())
+        return [s for s in known.values() if not s.benchmark_only]
     names = [n.strip() for n in text.split(",") if n.strip()]
     if not names:
         raise ConfigError(f"--scenarios '{text}': name at least one of {', '.join(known)}")

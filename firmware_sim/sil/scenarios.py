@@ -64,6 +64,7 @@ class Scenario:
     saw: Saw | None = None
     plant: PlantVariation = field(default_factory=PlantVariation)
     x0_deg: tuple[float, ...] = (0.0,) * 6   # initial [φ, θ, ψ] deg and their rates deg/s
+    benchmark_only: bool = False            # a benchmark's scenario: `mpcgen report` flies it only when named
 
     def disturbance(self, t: float, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Body-frame (torque N m, force N) at time t: pulses plus the saw's r × F."""
@@ -95,7 +96,8 @@ def load_scenarios(path=None) -> dict[str, Scenario]:
         plant = PlantVariation(**{k: (_tuple(v) if isinstance(v, list) else float(v)) for k, v in plant.items()})
         out[name] = Scenario(name=name, description=table.get("description", ""), seconds=float(table.get("seconds", 10.0)),
                              reference=ref, pulses=pulses, saw=saw, plant=plant,
-                             x0_deg=_tuple(table.get("x0_deg", [0.0] * 6)))
+                             x0_deg=_tuple(table.get("x0_deg", [0.0] * 6)),
+                             benchmark_only=bool(table.get("benchmark_only", False)))
     return out
 
 
