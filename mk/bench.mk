@@ -13,3 +13,9 @@ BENCH_ARGS ?= --pil
 .PHONY: bench
 bench: $(STAMP)
 	OPENBLAS_NUM_THREADS=1 $(BIN)/mpcgen bench --out $(BENCH_OUT) --json $(BENCH_OUT)/bench.json $(BENCH_ARGS)
+
+# `make bench-activity`: how constrained the sawing benchmark scenario is at H = 10, 20, 30 (input
+# bounds active, active-set changes, hard-QP feasibility; issue 14).  Re-run after controller changes.
+.PHONY: bench-activity
+bench-activity: $(STAMP)
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m firmware_sim.bench.activity sawing 10,20,30

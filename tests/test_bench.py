@@ -174,6 +174,9 @@ def test_solver_folder_with_the_real_loader(tmp_path):
     (["--steps", "0"], "--steps 0: must be positive"),
     (["--horizons", "10,500"], "--horizons 10,500: at most 50"),
     (["--scenario", "hover"], "--scenario: unknown scenario 'hover'"),
+    (["--scenarios", "tracking,hover"], "--scenarios: unknown scenario 'hover'"),
+    (["--scenarios", "tracking,tracking"], "--scenarios tracking,tracking: 'tracking' given twice"),
+    (["--scenario", "pulse", "--scenarios", "tracking"], "--scenario and --scenarios"),
     (["--horizon", "10", "--horizons", "20"], "--horizon and --horizons"),
     (["--solver", "generated_c/pruning_robot", "--horizons", "20"], "--solver and --horizons"),
     (["--solver", "generated_c/pruning_robot", "--pil"], "--solver and --pil"),
@@ -185,3 +188,68 @@ def test_bad_arguments_are_one_line_errors(argv, message, capsys, tmp_path):
     err = capsys.readouterr().err.strip()
     assert err.startswith("mpcgen: error:") and message in err and len(err.splitlines()) == 1
     assert not (tmp_path / "b").exists()
+
+
+# --------------------------------------------------------------------------- constrained benchmark
+
+def test_activity_counts_hand_made_active_sets():
+    """activity() on active sets built by hand: 2 input rows, 1 state row, 5 steps."""
+    from firmware_sim.bench.activity import activity
+    sets = np.array([[1, 0, 0],      # input bound
+                     [1, 0, 0],      # same set: no change
+                     [0, 0, -1],     # only a state bound: constrained, not input-active, changed
+                     [0, 0, 0],      # unconstrained (changed, but not a constrained step)
+                     [0, -1, 0]], dtype=np.int8)   # input bound, changed
+    exact = sequence.Exact(U=np.zeros((5, 2)), active=sets.any(axis=1), source=["daqp"] * 5, osqp_cross_check=0.0,
+                           active_set=sets, feasible=np.ones(5, dtype=bool))
+    a = activity(exact, 2)
+    assert (a.steps, a.constrained_steps) == (5, 4)
+    assert a.input_active_fraction == pytest.approx(3 / 5) and a.active_fraction == pytest.approx(4 / 5)
+    assert a.change_fraction == pytest.approx(2 / 3)            # steps 1, 2, 4 constrained after the first
+    assert a.feasible and not a.infeasible_steps
+    exact.feasible[3] = False
+    assert not activity(exact, 2).feasible and activity(exact, 2).infeasible_steps == (3,)
+
+
+def test_sawing_scenario_stays_a_constrained_benchmark(config):
+    """Issue 14's three criteria on the whole sawing flight (H = 10 here; `make bench-activity`
+    measures H = 10, 20, 30), each with a 10 % margin so that a controller change that erodes the
+    scenario fails here before the benchmark quietly stops measuring constrained steps.  The active
+    sets come from DAQP's multipliers; every constrained step of it is cross-checked against OSQP."""
+    from firmware_sim.bench.activity import measure
+    from firmware_sim.sil.scenarios import scenario
+    saw = scenario("sawing").saw
+    assert saw.frequency_hz >= 4.0 and abs(saw.amplitude) >= saw.steady / 3
+    a, seq = measure(config, 10, "sawing")
+    assert a.steps == 1000 and a.feasible, a.infeasible_steps
+    assert a.meets(margin=1.1), a
+    assert seq.exact.osqp_cross_check < 1e-6
+
+
+def test_bench_scenarios_layout_and_constrained_statistics(tmp_path):
+    """--scenarios: scenarios.NAME.horizons.H.solvers.SOLVER, each with its constrained-step
+    statistics over exactly the steps whose exact optimum has an active bound; BENCHMARKS.md
+    shows both scenarios and a PNG each."""
+    out = tmp_path / "b"
+    assert main(["bench", "--horizons", "6", "--steps", "40", "--repeats", "1", "--scenarios", "tracking,sawing",
+                 "--solvers", "generated_f64,daqp", "--out", str(out)]) == 0
+    report = json.loads((out / "bench.json").read_text())
+    assert "horizons" not in report and list(report["scenarios"]) == ["tracking", "sawing"]
+    md = (out / spec.MD_NAME).read_text()
+    for name, block in report["scenarios"].items():
+        h = block["horizons"]["6"]
+        active = h["active_steps"]
+        for solver, s in h["solvers"].items():
+            c = s["constrained"]
+            assert c["steps"] == len(active), solver
+            if active:
+                assert c["median_us"] <= c["p99_us"] <= c["max_us"] <= s["max_us"]
+                assert c["iterations"]["max"] <= s["iterations"]["max"]
+        gen, dq = h["solvers"]["generated_f64"]["constrained"], h["solvers"]["daqp"]["constrained"]
+        if active:
+            assert gen["iterations"]["max"] > 0          # an active bound: the unconstrained shortcut cannot answer
+            assert dq["internal_median_us"] <= dq["internal_max_us"]
+        assert f"## Scenario `{name}`" in md and (out / f"bench_time_vs_horizon_{name}.png").is_file()
+    saw = report["scenarios"]["sawing"]["horizons"]["6"]
+    assert len(saw["active_steps"]) > len(report["scenarios"]["tracking"]["horizons"]["6"]["active_steps"])
+    assert saw["activity"]["constrained_steps"] == len(saw["active_steps"])

@@ -81,3 +81,25 @@ def measure(config, horizon: int, scenario_name: str, steps: int | None = None) 
                   settings_of(loaded.folder))
     seq.exact = exact_solutions(seq, strict=False)
     return activity(seq.exact, seq.prob.n), seq
+
+
+def main(argv: list[str]) -> int:
+    """``python -m firmware_sim.bench.activity [SCENARIO [H,H,...]]``: the three numbers per horizon
+    (default robot; `make bench-activity`)."""
+    import json  # noqa: PLC0415
+
+    from codegen.robot import load_robot  # noqa: PLC0415
+    name = argv[0] if argv else "sawing"
+    horizons = [int(h) for h in (argv[1] if len(argv) > 1 else "10,20,30").split(",")]
+    ok = True
+    for h in horizons:
+        a, _ = measure(load_robot(), h, name)
+        ok &= a.meets()
+        print(json.dumps({"scenario": name, "horizon": h, **a.to_json(), "meets_issue_14": a.meets(),
+                          "meets_with_10_percent_margin": a.meets(1.1)}), flush=True)
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    import sys
+    sys.exit(main(sys.argv[1:]))
