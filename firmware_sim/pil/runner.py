@@ -177,11 +177,12 @@ def _status_name(code: int) -> str:
 
 def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int = 50, float_type: str | None = None,
                        build_dir: str | Path | None = None, tolerance: float = DEFAULT_TOLERANCE_N,
-                       bounds=None, progress=None, solver=None) -> dict:
+                       bounds=None, progress=None, solver=None, scenario: str | None = None) -> dict:
     """The whole PIL run; returns the report (the `mpcgen pil` JSON).  ``solver``: a LoadedSolver
     (``--solver DIR``) cross-built and flown as it is; otherwise the solver is generated for the
     target from ``config`` into ``build_dir``/solver.  Either way the target runs the folder's C,
-    and the host's same-precision solver is that folder compiled on the host."""
+    and the host's same-precision solver is that folder compiled on the host.  ``scenario``: fly
+    that scenario's whole flight (or its first ``samples`` steps) instead of tracking + pulse."""
     import shutil  # noqa: PLC0415
     import tempfile  # noqa: PLC0415
 
@@ -194,6 +195,8 @@ def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int = 5
     from firmware_sim.pil.protocol import INSTRUCTIONS_PER_TICK  # noqa: PLC0415
     from firmware_sim.solver import load, obtain  # noqa: PLC0415
 
+    from .worst import exact_error, hardest_sample, instructions_at_cap, scenario_samples  # noqa: PLC0415
+
     say = progress or (lambda msg: None)
     bounds = bounds or Bounds()
     target = get_target(target_name)
@@ -202,7 +205,7 @@ def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int = 5
         check_flies_on(solver, target)
         config = solver.config
     most = max_samples(config)
-    if not 1 <= samples <= most:
+    if scenario is None and not 1 <= samples <= most:
         raise ConfigError(f"--samples {samples}: must be between 1 and {most}")
     scratch = None
     if build_dir is None:
@@ -231,12 +234,20 @@ def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int = 5
                                   "(another mpcgen version?): regenerate the folder")
             host64 = twin.solver
         say("flying the closed loop on the host (float64) for the test states")
-        chosen = closed_loop_samples(config, flown.problem, host64, samples)
+        chosen = (closed_loop_samples(config, flown.problem, host64, samples) if scenario is None
+                  else scenario_samples(config, flown.problem, host64, scenario, samples))
         say(f"running {len(chosen)} solves on QEMU {build.machine}")
         on_target = run_on_target(build, chosen)
         on_host = replay_on_host(host64, chosen)
         same = on_host if build.layout.double else replay_on_host(flown.solver, chosen)
         prob = flown.problem
+        digest = flown.extra["document"]["data_sha256"]
+        hard = hardest_sample(on_target.record.iterations, on_target.instructions)
+        say(f"running sample {hard} to the iteration cap on QEMU")
+        at_cap = instructions_at_cap(config, flown.settings, target.name, size.float_type, chosen, hard, digest,
+                                     Path(build_dir) / "at_cap")
+        say("solving every sample's QP exactly (DAQP) for the error against the optimum")
+        exact = exact_error(prob, chosen, on_target.record.u, tolerance)
     finally:
         for item in loaded:
             item.close()
@@ -252,6 +263,8 @@ def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int = 5
         failures.append(f"{result['status_mismatches']} statuses differ from the host float64 solver")
     its = on_target.record.iterations
     same_diff = np.abs(on_target.record.u - same.u)
+    if stack_over := [v for v in (at_cap["stack_bytes"],) if v > bounds.stack_bytes]:
+        failures.append(f"the solve at the cap used {stack_over[0]} B of stack (bound {bounds.stack_bytes} B)")
     return {
         "target": target.name,
         "machine": build.machine,
@@ -261,7 +274,10 @@ def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int = 5
                    "generated": solver is None, "data_sha256": flown.extra["document"]["data_sha256"]},
         "horizon": prob.horizon,
         "samples": len(chosen),
+        "scenario": scenario,
         "sample_runs": chosen.origin,
+        "instructions_at_cap": at_cap["instructions"],
+        "at_cap": at_cap,
         "compared_with": "the host's generated C in float64: same settings, samples, order and warm start",
         "tolerance_n": tolerance,
         "passed": not failures,
@@ -272,7 +288,9 @@ def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int = 5
             "max_abs_diff": float(same_diff.max()),
             "identical_commands": bool((same_diff == 0).all()),
             "iteration_mismatches": int((its != same.iterations).sum()),
+            "status_mismatches": int((on_target.record.status != same.status).sum()),
         },
+        "exact_optimum": exact,
         "iterations": {"median": float(np.median(its)), "max": int(its.max())},
         "instructions": instruction_summary(on_target.instructions, its),
         "instruction_clock": f"QEMU -icount shift=5, SysTick on the 25 MHz processor clock: "
@@ -343,7 +361,11 @@ def add_pil_arguments(p: argparse.ArgumentParser) -> None:
                                     f"folder's target if it is a board, else {DEFAULT_TARGET})")
     p.add_argument("--float", dest="float_type", choices=("float", "double"),
                    help="float type on the target (default: the target's: float on cortex-m4f, double on cortex-m7)")
-    p.add_argument("--samples", type=int, default=50, metavar="N", help="closed-loop states to run (default 50)")
+    p.add_argument("--samples", type=int, default=None, metavar="N",
+                   help="closed-loop states to run (default 50; with --scenario: the whole flight, N = its first N steps)")
+    p.add_argument("--scenario", metavar="NAME",
+                   help="run every step of this scenario's flight in order (e.g. sawing, tracking) instead of "
+                        "tracking from take-off + pulse")
     p.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCE_N, metavar="NEWTON",
                    help=f"largest allowed |u_target - u_host| (default {DEFAULT_TOLERANCE_N:g} N)")
     p.add_argument("--build-dir", metavar="DIR", help="keep the generated solver and firmware here (default: a temporary folder)")
@@ -361,8 +383,15 @@ def run_pil(args: argparse.Namespace) -> int:
 
     if not args.tolerance > 0:
         raise ConfigError(f"--tolerance {args.tolerance}: must be positive")
-    if args.samples <= 0:
+    if args.samples is not None and args.samples <= 0:
         raise ConfigError(f"--samples {args.samples}: must be positive")
+    if args.scenario is not None:
+        from firmware_sim.sil.scenarios import scenario  # noqa: PLC0415
+        try:
+            scenario(args.scenario)
+        except KeyError as err:
+            raise ConfigError(f"--scenario: {err.args[0]}") from None
+    samples = args.samples if args.samples is not None or args.scenario is not None else 50
     bounds = bounds_from_args(args)
     check_toolchain()
     check_qemu()
@@ -371,14 +400,15 @@ def run_pil(args: argparse.Namespace) -> int:
         print(f"pil: {msg}", file=sys.stderr, flush=True)
 
     if args.solver is None:
-        report = run_pil_experiment(config_from_args(args), args.target or DEFAULT_TARGET, args.samples,
-                                    args.float_type, args.build_dir, args.tolerance, bounds, progress=say)
+        report = run_pil_experiment(config_from_args(args), args.target or DEFAULT_TARGET, samples,
+                                    args.float_type, args.build_dir, args.tolerance, bounds, progress=say,
+                                    scenario=args.scenario)
     else:
         with from_args(args, args.float_type) as solver:
             target = args.target or folder_board(solver.extra["document"]["target"]) or DEFAULT_TARGET
             print(f"pil: flying {solver.folder} on {target}", flush=True)
-            report = run_pil_experiment(None, target, args.samples, None, args.build_dir, args.tolerance,
-                                        bounds, progress=say, solver=solver)
+            report = run_pil_experiment(None, target, samples, None, args.build_dir, args.tolerance,
+                                        bounds, progress=say, solver=solver, scenario=args.scenario)
     write_json(args.json, report)
     print(summary(report))
     for failure in report["failures"]:
@@ -405,6 +435,10 @@ def summary(report: dict) -> str:
         f"status mismatches {report['status_mismatches']}; {same_text}",
         f"  per solve iterations median {its['median']:g} max {its['max']}; instructions median {ins['median']:.0f} "
         f"max {ins['max']:.0f}{per_it}",
+        f"  at the cap {report['instructions_at_cap']:.0f} instructions ({report['at_cap']['iterations']} iterations, "
+        f"sample {report['at_cap']['sample']}); vs the exact optimum max "
+        + (f"{report['exact_optimum']['max_abs_diff']:.2e} N" if report['exact_optimum']['max_abs_diff'] is not None
+           else "n/a") + f" ({report['exact_optimum']['commands_over_tolerance']} over tolerance)",
         f"  memory    flash {report['flash_bytes']} B, RAM {report['ram_bytes']} B, stack {report['stack_bytes']} B "
         f"(painted on the target: {report['stack_measured_bytes']} B)",
     ])
