@@ -149,6 +149,43 @@ def test_mpcgen_pil_end_to_end(tmp_path, generated, capsys):
     assert "PASSED" in capsys.readouterr().out
 
 
+def test_mpcgen_pil_scenario_and_cost_at_the_cap(tmp_path, generated, capsys):
+    """--scenario sawing: the flight's first steps in order (one cold start), the cost of one
+    solve run to the cap on the hardest sample (it really reaches MPC_MAX_ITER and costs more than
+    every solve of the run and at least the cap times the cheapest iteration seen), the same-float
+    host build bit for bit, and the error against the exact optimum within the tolerance."""
+    from codegen.robot import default_robot_path
+    s = generated.data.settings
+    robot = tmp_path / "robot.toml"
+    robot.write_text(re.sub(r"(?m)^rho\s*=.*$", f"rho = [{s.rho_input!r}, {s.rho_state!r}]",
+                            default_robot_path().read_text()))
+    parser = argparse.ArgumentParser()
+    add_pil_arguments(parser)
+    out = tmp_path / "pil.json"
+    args = parser.parse_args(["--robot", str(robot), "--horizon", "10", "--scenario", "sawing", "--samples", "8",
+                              "--json", str(out)])
+    assert run_pil(args) == 0
+    report = json.loads(out.read_text())
+    assert report["passed"] and report["scenario"] == "sawing" and report["samples"] == 8
+    assert report["sample_runs"] == [{"scenario": "sawing", "first_step": 0, "steps": 8, "t0_s": 0.0}]
+    its = np.array(report["per_sample"]["target_iterations"])
+    ins = np.array(report["per_sample"]["instructions"])
+    cap = report["at_cap"]
+    assert cap["iterations"] == cap["max_iter"] and cap["status"] == "max_iter"
+    assert its[cap["sample"]] == its.max() > 0
+    assert report["instructions_at_cap"] > ins.max()
+    lo, hi = its.argmin(), its.argmax()
+    assert its[hi] > its[lo]
+    slope = (ins[hi] - ins[lo]) / (its[hi] - its[lo])          # instructions per extra iteration in this run
+    assert report["instructions_at_cap"] >= 0.5 * slope * cap["max_iter"]
+    assert report["same_precision"]["identical_commands"] and report["same_precision"]["status_mismatches"] == 0
+    ex = report["exact_optimum"]
+    assert not ex["infeasible_samples"] and ex["constrained_samples"] > 0
+    assert ex["max_abs_diff"] <= 1e-2 and ex["commands_over_tolerance"] == 0
+    assert report["stack_bytes"] <= 1024 and cap["stack_bytes"] <= 1024     # painted, with interrupt frames
+    assert "at the cap" in capsys.readouterr().out
+
+
 def test_firmware_refuses_vectors_of_another_solver(cross, samples):
     from dataclasses import replace
 

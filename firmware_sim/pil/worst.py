@@ -75,7 +75,9 @@ def instructions_at_cap(config, settings: dict, target_name: str, float_type: st
         raise PilError(f"the iteration-cap build stopped after {its} of {max_iter} iterations")
     return {"instructions": float(run.instructions[0]), "iterations": its, "max_iter": max_iter,
             "status": STATUS_NAMES.get(status, f"status_{status}"), "sample": index,
-            "stack_bytes": int(run.stack_bytes[0]),
+            "stack_bytes": int(run.stack_bytes[0]), "systick_wraps": int(run.wraps[0]),
+            "stack_note": "painted on the target; SysTick interrupts that land during the solve (systick_wraps) "
+                          "push their frames on the same stack",
             "how": "the flown solver's data generated with tolerances 0 (same ρ, same data hash), one cold solve "
                    "of the sample with the most iterations in this run, to MPC_MAX_ITER"}
 
