@@ -253,3 +253,14 @@ def test_bench_scenarios_layout_and_constrained_statistics(tmp_path):
     saw = report["scenarios"]["sawing"]["horizons"]["6"]
     assert len(saw["active_steps"]) > len(report["scenarios"]["tracking"]["horizons"]["6"]["active_steps"])
     assert saw["activity"]["constrained_steps"] == len(saw["active_steps"])
+
+
+def test_report_flies_the_sawing_benchmark_only_when_named():
+    """sawing saturates on purpose (a benchmark, not one of the paper's experiments): `mpcgen
+    report` leaves it out of its default list and flies it when named."""
+    from firmware_sim.report.command import _parse_scenarios
+    from firmware_sim.sil.scenarios import load_scenarios
+    known = load_scenarios()
+    assert known["sawing"].benchmark_only and not any(s.benchmark_only for n, s in known.items() if n != "sawing")
+    assert "sawing" not in [s.name for s in _parse_scenarios(None, known)]
+    assert [s.name for s in _parse_scenarios("sawing", known)] == ["sawing"]
