@@ -246,6 +246,12 @@ def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int = 5
         say(f"running sample {hard} to the iteration cap on QEMU")
         at_cap = instructions_at_cap(config, flown.settings, target.name, size.float_type, chosen, hard, digest,
                                      Path(build_dir) / "at_cap")
+        capped = np.flatnonzero(on_target.record.iterations >= at_cap["max_iter"])
+        if capped.size:       # a solve of the flown build itself reached the cap: its checks are all in it
+            worst = int(capped[np.argmax(on_target.instructions[capped])])
+            at_cap["flown_build_at_cap"] = {"sample": worst, "instructions": float(on_target.instructions[worst])}
+        at_cap["cap_build_instructions"] = at_cap["instructions"]
+        at_cap["instructions"] = max([at_cap["instructions"]] + [float(on_target.instructions[k]) for k in capped])
         say("solving every sample's QP exactly (DAQP) for the error against the optimum")
         exact = exact_error(prob, chosen, on_target.record.u, tolerance)
     finally:

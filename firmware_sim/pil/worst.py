@@ -79,7 +79,13 @@ def instructions_at_cap(config, settings: dict, target_name: str, float_type: st
             "stack_note": "painted on the target; SysTick interrupts that land during the solve (systick_wraps) "
                           "push their frames on the same stack",
             "how": "the flown solver's data generated with tolerances 0 (same ρ, same data hash), one cold solve "
-                   "of the sample with the most iterations in this run, to MPC_MAX_ITER"}
+                   "of the sample with the most iterations in this run, to MPC_MAX_ITER; where a solve of the "
+                   "flown build itself reached the cap in this run (flown_build_at_cap), the larger count is taken",
+            "limitation": "with tolerances 0 the primal test never passes, so the cap build forms the dual residual "
+                          "only on ρ-adaptation checks and the last iteration; a flown solve whose primal test passes "
+                          "on every check without converging also forms it there, and costs more (measured: M4F "
+                          "float32 H = 10 sawing, 53.6 M against the cap build's 35.7 M on the same sample). Without "
+                          "such a solve in the run this number is a lower bound of the worst solve at the cap."}
 
 
 def exact_error(prob, samples, u_target, tolerance: float) -> dict:
