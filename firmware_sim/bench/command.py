@@ -118,7 +118,8 @@ def spec_from_args(args: argparse.Namespace) -> tuple[BenchSpec, object]:
         raise ConfigError(f"the host compiler {host_compiler()} is not installed (Debian package gcc)")
     solvers = tuple(n for n in SOLVER_NAMES if n in solvers)
     return BenchSpec(horizons=horizons, solvers=solvers, steps=args.steps, repeats=args.repeats,
-                     scenario=scenarios[0] if scenarios else name, scenarios=scenarios, pil=args.pil, out=out, json=json_path,
+                     scenario=scenarios[0] if scenarios else name, scenarios=scenarios, pil=args.pil,
+                     out=out, json=json_path,
                      solver_folder=Path(folder) if folder else None, command=_command_line()), config
 
 

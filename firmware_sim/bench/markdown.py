@@ -65,7 +65,8 @@ def markdown(report: dict, png_name: str, json_name: str) -> str:
             lines.append(f"| {h} | {SOLVER_LABELS[name]} | {med} | {fmt_us(s['p99_us'])} | {fmt_us(s['max_us'])} | "
                          f"{fmt_it(s['iterations'])} | {s['max_error']:.1e} | {s['within_tol']:.3f} |")
     lines += ["", f"![solve time against horizon]({png_name})", ""]
-    lines += _constrained(report, hs) + _goals(report, hs) + _cap(report, hs) + _osqp_rho(report, hs) + _pil(report) + ["## Caveats", ""]
+    lines += _constrained(report, hs) + _goals(report, hs) + _cap(report, hs) + _osqp_rho(report, hs) + _pil(report)
+    lines += ["## Caveats", ""]
     lines += [f"- {c}" for c in report["caveats"]]
     lines.append("")
     return "\n".join(lines)

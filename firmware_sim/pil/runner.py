@@ -368,7 +368,8 @@ def add_pil_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--float", dest="float_type", choices=("float", "double"),
                    help="float type on the target (default: the target's: float on cortex-m4f, double on cortex-m7)")
     p.add_argument("--samples", type=int, default=None, metavar="N",
-                   help="closed-loop states to run (default 50; with --scenario: the whole flight, N = its first N steps)")
+                   help="closed-loop states to run (default 50; with --scenario: the whole flight, "
+                        "N = its first N steps)")
     p.add_argument("--scenario", metavar="NAME",
                    help="run every step of this scenario's flight in order (e.g. sawing, tracking) instead of "
                         "tracking from take-off + pulse")

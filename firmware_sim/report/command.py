@@ -26,7 +26,8 @@ def add_report_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default=DEFAULT_OUT, metavar="DIR",
                    help=f"output folder for report.md, report.json, figures/ (default {DEFAULT_OUT})")
     p.add_argument("--scenarios", metavar="LIST",
-                   help="comma-separated subset of firmware_sim/sil/scenarios.toml (default: all but the benchmark-only ones, e.g. sawing)")
+                   help="comma-separated subset of firmware_sim/sil/scenarios.toml "
+                        "(default: all but the benchmark-only ones, e.g. sawing)")
     p.add_argument("--seconds", type=float, metavar="T",
                    help="fly every scenario for T s instead of its own duration (quick looks, tests)")
     p.add_argument("--pil-json", metavar="FILE",
