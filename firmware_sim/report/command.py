@@ -26,7 +26,8 @@ def add_report_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default=DEFAULT_OUT, metavar="DIR",
                    help=f"output folder for report.md, report.json, figures/ (default {DEFAULT_OUT})")
     p.add_argument("--scenarios", metavar="LIST",
-                   help="comma-separated subset of firmware_sim/scenarios.toml (default: all)")
+                   help="comma-separated subset of firmware_sim/sil/scenarios.toml "
+                        "(default: all but the benchmark-only ones, e.g. sawing)")
     p.add_argument("--seconds", type=float, metavar="T",
                    help="fly every scenario for T s instead of its own duration (quick looks, tests)")
     p.add_argument("--pil-json", metavar="FILE",
@@ -35,7 +36,7 @@ def add_report_arguments(p: argparse.ArgumentParser) -> None:
 
 def _parse_scenarios(text: str | None, known: dict) -> list:
     if text is None:
-        return list(known.values())
+        return [s for s in known.values() if not s.benchmark_only]
     names = [n.strip() for n in text.split(",") if n.strip()]
     if not names:
         raise ConfigError(f"--scenarios '{text}': name at least one of {', '.join(known)}")
