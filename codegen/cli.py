@@ -39,6 +39,14 @@ def add_generate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--float", dest="float_type", choices=("float", "double"),
                    help="float type of the generated C (default: the target's; double on host)")
     p.add_argument("--prefix", default="mpc", help="prefix of every exported C symbol (default mpc)")
+    add_budget_argument(p)
+
+
+def add_budget_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--budget-us", type=float, metavar="B",
+                   help="run time of one solve on the board, microseconds: MPC_MAX_ITER is derived from it "
+                        "and the board's measured cost (default: one control period, mpc.ts; host: the robot "
+                        "file's cap)")
 
 
 def config_from_args(args: argparse.Namespace) -> RobotConfig:
@@ -60,7 +68,7 @@ def config_from_args(args: argparse.Namespace) -> RobotConfig:
 
 def generate_options(args: argparse.Namespace):
     from .render import GenerateOptions  # noqa: PLC0415
-    return GenerateOptions(target=args.target, float_type=args.float_type, prefix=args.prefix)
+    return GenerateOptions(target=args.target, float_type=args.float_type, prefix=args.prefix, budget_us=args.budget_us)
 
 
 def cmd_generate(args: argparse.Namespace) -> int:

@@ -18,6 +18,7 @@ import numpy as np
 
 from . import __version__, progress
 from .admm import AdmmData, AdmmSettings, build_admm_data
+from .budget import IterationCap, iteration_cap
 from .condense import MpcProblem, condense, problem_from_config
 from .robot import ConfigError, RobotConfig
 from .targets import Target, check_horizon, get_target
@@ -54,6 +55,8 @@ class GenerateOptions:
     target: str = "host"
     float_type: str | None = None      # None: the target's default
     prefix: str = "mpc"
+    budget_us: float | None = None     # run-time budget of one solve on the board; None: one period Ts
+    cap_in_time: bool = True           # False: the robot file's cap (make target-costs measures with it)
 
 
 # P_INPUT_LIMIT: at most this, whatever the problem (see input_limit).
@@ -245,7 +248,7 @@ def _check_fit(prob: MpcProblem, target: Target, double: bool, levels: int, sour
 
 
 def render_context(source_name: str, prob: MpcProblem, data: AdmmData, target: Target, double: bool,
-                   prefix: str, rho_note: tuple[str, ...]) -> dict:
+                   prefix: str, rho_note: tuple[str, ...], cap_note: tuple[str, ...] = ()) -> dict:
     P = prefix.upper()
     arrays = data_arrays(data, P)
     for a in arrays:
@@ -254,7 +257,7 @@ def render_context(source_name: str, prob: MpcProblem, data: AdmmData, target: T
         p=prefix, P=P, version=__version__, robot_file=source_name, target=target,
         double=double, nx=prob.nx, nu=prob.nu, horizon=prob.horizon, n=prob.n,
         nu_packed=prob.nu * (prob.nu + 1) // 2, nx_packed=prob.nx * (prob.nx + 1) // 2, ts=prob.ts,
-        settings=data.settings, rho_note=rho_note, arrays=arrays,
+        settings=data.settings, rho_note=rho_note, cap_note=cap_note, arrays=arrays,
         fmt=lambda v: repr(float(v)),
     )
 
@@ -275,8 +278,9 @@ class Generated:
     files: tuple[str, ...]
 
 
-def build(config: RobotConfig, options: GenerateOptions) -> tuple[MpcProblem, AdmmData, Target, bool, tuple[str, ...]]:
-    """Everything up to rendering (pure: no files)."""
+def build(config: RobotConfig, options: GenerateOptions):
+    """Everything up to rendering (pure: no files): (problem, ADMM data, target, double, rho note,
+    iteration cap note)."""
     target = get_target(options.target)
     float_type = options.float_type or target.float
     if float_type not in ("float", "double"):
@@ -286,26 +290,31 @@ def build(config: RobotConfig, options: GenerateOptions) -> tuple[MpcProblem, Ad
     double = float_type == "double"
     prob = problem_from_config(config)          # small: the model and weights, O(H) nothing
     _check_fit(prob, target, double, config.solver.rho_levels, config.source)
+    cap = (iteration_cap(target, float_type, prob.nx, prob.nu, prob.horizon, prob.ts, config.solver.max_iter,
+                         options.budget_us, config.source) if options.cap_in_time else
+           IterationCap(config.solver.max_iter, ("from the robot file (solver.max_iter): generated to measure the "
+                                                 "solver's cost (make target-costs), not from a budget.",)))
     with progress.stage("condense"):
         qp = condense(prob)
     with progress.stage("tune (rho, soft weight)"):
         settings, note = solver_settings(config, qp, double)
     with progress.stage("factorise"):
-        data = build_admm_data(prob, settings)
-    return prob, data, target, double, note
+        data = build_admm_data(prob, replace(settings, max_iter=cap.max_iter))
+    return prob, data, target, double, note, cap.note
 
 
 def generate(config: RobotConfig, out_dir: str | Path, options: GenerateOptions = GenerateOptions()) -> Generated:
     """Generate the solver for a robot file into ``out_dir`` (nothing partial on failure)."""
     check_out_dir(out_dir)         # fail before the offline work, not after it
-    prob, data, target, double, note = build(config, options)
+    prob, data, target, double, note, cap_note = build(config, options)
     return write_solver(out_dir, data, target, double, options.prefix, note,
-                        robot_name=config.robot.name, source_name=Path(config.source).name, config=config)
+                        robot_name=config.robot.name, source_name=Path(config.source).name, config=config,
+                        cap_note=cap_note)
 
 
 def write_solver(out_dir: str | Path, data: AdmmData, target: Target, double: bool, prefix: str,
                  note: tuple[str, ...], robot_name: str, source_name: str,
-                 config: RobotConfig | None = None) -> Generated:
+                 config: RobotConfig | None = None, cap_note: tuple[str, ...] = ()) -> Generated:
     """Render the ADMM data of any problem (any nx, nu, horizon) and write the files, with the
     problem file that describes them (``config``: the robot file they came from, if any)."""
     out_dir = Path(out_dir)
@@ -316,7 +325,7 @@ def write_solver(out_dir: str | Path, data: AdmmData, target: Target, double: bo
     env = _environment()
     rendered = {}
     with progress.stage("render", total=len(MANIFEST)):
-        ctx = render_context(source_name, prob, data, target, double, prefix, note)
+        ctx = render_context(source_name, prob, data, target, double, prefix, note, cap_note)
         for template, output in MANIFEST:
             rendered[output.replace("mpc", prefix, 1)] = env.get_template(template).render(**ctx)
             progress.tick()
@@ -326,7 +335,7 @@ def write_solver(out_dir: str | Path, data: AdmmData, target: Target, double: bo
         "robot_file": source_name, "target": target.name,
         "float": "double" if double else "float", "prefix": prefix,
         "nx": prob.nx, "nu": prob.nu, "horizon": prob.horizon, "ts": prob.ts,
-        "settings": asdict(data.settings), "rho_note": list(note),
+        "settings": asdict(data.settings), "rho_note": list(note), "max_iter_note": list(cap_note),
         "memory_estimate": memory_estimate(prob, double, data.settings.rho_levels),
         "data_sha256": hashlib.sha256(rendered[data_name].encode()).hexdigest(),
     }

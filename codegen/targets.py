@@ -10,6 +10,26 @@ from .robot import ConfigError
 
 
 @dataclass(frozen=True)
+class SolverCost:
+    """PIL-measured instructions of one solve on a board, for one float type and problem size:
+    instructions ~ fixed(H) + per_iteration(H) x iterations, each linear in the horizon H
+    (written by `make target-costs`, firmware_sim/pil/costs.py; never measured by `generate`)."""
+    nx: int
+    nu: int
+    fixed: tuple[float, float]           # a + b H: a solve that iterates, apart from its iterations
+    per_iteration: tuple[float, float]   # a + b H: one ADMM iteration
+    horizons: tuple[int, ...]            # the horizons measured
+    solves: int                          # iterating solves the fit is over
+    max_rel_error: float                 # largest |model - measured| / measured over them
+
+    def fixed_at(self, horizon: int) -> float:
+        return self.fixed[0] + self.fixed[1] * horizon
+
+    def per_iteration_at(self, horizon: int) -> float:
+        return self.per_iteration[0] + self.per_iteration[1] * horizon
+
+
+@dataclass(frozen=True)
 class Target:
     name: str
     description: str
@@ -21,11 +41,31 @@ class Target:
     clock_hz: int = 0
     qemu_machine: str = ""
     max_horizon: int = 0     # 0: no stated maximum (flash_bytes / ram_bytes decide)
+    cpi: float = 0.0         # assumed cycles per instruction on the board (cpi_note says why)
+    cpi_note: str = ""
+    cost: tuple[tuple[str, SolverCost], ...] = ()   # (float type, measured solver cost)
+
+    def solver_cost(self, float_type: str) -> SolverCost | None:
+        return dict(self.cost).get(float_type)
+
+
+def targets_file():
+    return resources.files("codegen") / "targets.toml"
+
+
+def parse_targets(text: str) -> dict[str, Target]:
+    raw = tomllib.loads(text)
+    out = {}
+    for name, fields in raw.items():
+        cost = tuple(sorted((ft, SolverCost(**{**c, "fixed": tuple(c["fixed"]), "per_iteration": tuple(c["per_iteration"]),
+                                             "horizons": tuple(c["horizons"])}))
+                            for ft, c in fields.pop("cost", {}).items()))
+        out[name] = Target(name=name, **{**fields, "cflags": tuple(fields["cflags"]), "cost": cost})
+    return out
 
 
 def _load() -> dict[str, Target]:
-    raw = tomllib.loads((resources.files("codegen") / "targets.toml").read_text(encoding="utf-8"))
-    return {name: Target(name=name, **{**fields, "cflags": tuple(fields["cflags"])}) for name, fields in raw.items()}
+    return parse_targets(targets_file().read_text(encoding="utf-8"))
 
 
 TARGETS: dict[str, Target] = _load()

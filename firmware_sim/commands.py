@@ -8,7 +8,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from codegen.cli import add_robot_arguments, config_from_args, write_json
+from codegen.cli import add_budget_argument, add_robot_arguments, config_from_args, write_json
 from codegen.robot import ConfigError
 
 
@@ -32,7 +32,11 @@ def add_simulate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="tracking", help="scenario from firmware_sim/scenarios.toml (default tracking)")
     p.add_argument("--x0", metavar="LIST", help="initial [roll, pitch, yaw] deg and their rates deg/s, e.g. 30,0,0,0,0,0")
     p.add_argument("--float", dest="float_type", choices=("float", "double"),
-                   help="float type of the generated solver (default double; with --solver: the folder's)")
+                   help="float type of the generated solver (default double, with --target the board's; "
+                        "with --solver: the folder's)")
+    p.add_argument("--target", help="fly the solver generated for this board (its float type and iteration cap "
+                                    "in time), compiled on the host (default: the host build)")
+    add_budget_argument(p)
     p.add_argument("--no-osqp", action="store_true", help="skip the per-step OSQP cross-check")
     p.add_argument("--campaign", metavar="FILE", help="replay one sample of a campaign.json")
     p.add_argument("--sample", type=int, metavar="I", help="the sample index to replay (with --campaign)")
@@ -55,6 +59,7 @@ def solver_line(loaded) -> str:
     """Which solver flies: the folder given with --solver, or the one generated for the run."""
     doc = loaded.extra["document"]
     what = (f"prefix {doc['prefix']}, {doc['float']}, H={loaded.problem.horizon}, ts {loaded.problem.ts:g} s, "
+            f"target {doc['target']}, MAX_ITER {loaded.settings['max_iter']}, "
             f"from {doc['robot_file']}, data sha256 {doc['data_sha256'][:12]}")
     if loaded.scratch is not None:
         return f"solver: generated for this run into a scratch folder ({what})"
@@ -81,15 +86,22 @@ def run_simulate(args: argparse.Namespace) -> int:
     x0 = _parse_x0(args.x0)
     if x0 is not None:
         scen = replace(scen, x0_deg=x0)
-    float_type = args.float_type if args.solver else (args.float_type or "double")
-    with from_args(args, float_type) as loaded:
+    float_type = args.float_type if args.solver or args.target else (args.float_type or "double")
+    if args.solver and args.budget_us is not None:
+        raise ConfigError(f"--solver {args.solver} flies the folder as generated: --budget-us would need a "
+                          "regeneration (drop --budget-us, or drop --solver to generate)")
+    board = {"target": args.target} if args.target else {}
+    if args.budget_us is not None and not args.solver:
+        board["budget_us"] = args.budget_us
+    with from_args(args, float_type, **board) as loaded:
         if loaded.config is None:
             raise ConfigError(f"--solver {args.solver}: records no robot file (rendered from a bare problem): "
                               "no plant to fly")
         print(solver_line(loaded))
         doc = loaded.extra["document"]
         flown = {"folder": None if loaded.scratch is not None else str(loaded.folder),   # None: generated
-                 "robot_file": doc["robot_file"], "float": doc["float"], "data_sha256": doc["data_sha256"]}
+                 "robot_file": doc["robot_file"], "float": doc["float"], "data_sha256": doc["data_sha256"],
+                 "target": doc["target"], "max_iter": int(loaded.settings["max_iter"])}
         traj = run_closed_loop(loaded.solver, loaded.problem, loaded.config.robot, scen,
                                cross_check=not args.no_osqp, seconds=args.seconds)
     m = metrics(traj, loaded.problem)

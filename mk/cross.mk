@@ -26,3 +26,14 @@ pil: $(STAMP)
 	@$(PIL_QEMU_CHECK)
 	$(BIN)/mpcgen pil --target $(TARGET) --samples $(PIL_SAMPLES) $(CROSS_BOUNDS) \
 		--build-dir $(OUT)/pil/$(TARGET) --json $(OUT)/pil/$(TARGET).json
+
+# make target-costs [TARGET_COSTS_ARGS="--target cortex-m4f --horizons 10,20,30"]: measure the
+# solver's instructions on every emulated board (PIL, QEMU -icount) at a few horizons, fit
+# instructions = fixed(H) + per_iteration(H) x iterations and rewrite the cost tables of
+# codegen/targets.toml (the generator derives MPC_MAX_ITER from them; generate never measures).
+TARGET_COSTS_ARGS ?=
+.PHONY: target-costs
+target-costs: $(STAMP)
+	@$(CROSS_TOOLCHAIN_CHECK)
+	@$(PIL_QEMU_CHECK)
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m firmware_sim.pil.costs $(TARGET_COSTS_ARGS)

@@ -297,7 +297,9 @@ def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int = 5
 
 def same_settings(config, settings: dict):
     """The robot config with rho fixed to what the target's generation chose (``settings``: the
-    folder's recorded ones), so the float64 twin has exactly the target's settings, untuned."""
+    folder's recorded ones) and the target's iteration cap (derived from its budget), so the
+    float64 twin has exactly the target's settings, untuned."""
+    config = config.replace("solver", max_iter=int(settings["max_iter"]))
     if config.solver.rho != "auto":
         return config
     return config.replace("solver", rho=[settings["rho_input"], settings["rho_state"]])

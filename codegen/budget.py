@@ -1,0 +1,93 @@
+"""The iteration cap in time: MPC_MAX_ITER for a board from a run-time budget (issue 14).
+
+A board in codegen/targets.toml carries its clock and the generated solver's measured cost on it
+(SolverCost: instructions ~ fixed(H) + per_iteration(H) x iterations, fitted from PIL runs by
+`make target-costs`).  The cap is the largest iteration count whose modelled solve, with the
+fit's largest relative error added, fits in the budget's instructions at the board's clock
+(one instruction per cycle: instructions are a lower bound on cycles; the estimated cycles at
+the board's assumed cycles-per-instruction are stated beside it).  The host, and a board without
+a measured cost for the problem's float type and sizes, keep the robot file's cap.
+
+Pure: no measurement here, so generating twice gives the same bytes.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .robot import ConfigError
+from .targets import Target
+
+MIN_SANE_ITERATIONS = 10     # below this even a warm-started constrained solve rarely converges
+
+
+@dataclass(frozen=True)
+class IterationCap:
+    max_iter: int
+    note: tuple[str, ...]          # the arithmetic, for mpc_config.h
+
+
+def _budget_name(budget_us: float | None, ts: float) -> str:
+    if budget_us is None:
+        return f"the default budget, one control period (mpc.ts = {ts * 1e3:g} ms)"
+    return f"--budget-us {budget_us:g}"
+
+
+def iteration_cap(target: Target, float_type: str, nx: int, nu: int, horizon: int, ts: float,
+                  robot_max_iter: int, budget_us: float | None = None, source: str = "") -> IterationCap:
+    """MPC_MAX_ITER for ``target`` and the note that explains it (ConfigError: a budget the target
+    cannot price, or one that leaves fewer than MIN_SANE_ITERATIONS iterations)."""
+    if budget_us is not None and not (math.isfinite(budget_us) and budget_us > 0):
+        raise ConfigError(f"--budget-us {budget_us:g}: must be a positive number of microseconds")
+    cost = target.solver_cost(float_type)
+    if not target.clock_hz or cost is None or (cost.nx, cost.nu) != (nx, nu):
+        if not target.clock_hz:
+            why = f"target {target.name} has no clock (codegen/targets.toml clock_hz)"
+        elif cost is None:
+            why = f"codegen/targets.toml has no measured {float_type} solver cost for {target.name}"
+        else:
+            why = (f"the {float_type} solver cost codegen/targets.toml records for {target.name} was measured "
+                   f"for nx = {cost.nx}, nu = {cost.nu}, not {nx}, {nu}")
+        if budget_us is not None:
+            raise ConfigError(f"--budget-us {budget_us:g}: cannot be priced: {why} (make target-costs measures it)")
+        if not target.clock_hz:
+            return IterationCap(robot_max_iter, (
+                f"from the robot file (solver.max_iter): {target.name} has no clock, so the cap stays",
+                "generous enough that accuracy never depends on it (--target BOARD derives one in time)."))
+        return IterationCap(robot_max_iter, (f"from the robot file (solver.max_iter): {why}.",))
+    budget_s = ts if budget_us is None else budget_us * 1e-6
+    budget_instr = budget_s * target.clock_hz
+    margin = 1.0 + cost.max_rel_error
+    fixed, per_it = cost.fixed_at(horizon), cost.per_iteration_at(horizon)
+    derived = math.floor((budget_instr / margin - fixed) / per_it)
+    name = _budget_name(budget_us, ts)
+    if derived < MIN_SANE_ITERATIONS:
+        where = f"{source}: " if source else ""
+        raise ConfigError(
+            f"{where}{name} on {target.name} is {budget_instr:.0f} instructions at {target.clock_hz / 1e6:g} MHz; "
+            f"a {float_type} solve at H={horizon} costs about {fixed:.0f} + {per_it:.0f} per iteration, which leaves "
+            f"a cap of {max(derived, 0)} iterations, below the {MIN_SANE_ITERATIONS} a sane solve needs: "
+            "give a larger --budget-us or a shorter horizon")
+    cap = min(derived, robot_max_iter)
+    worst = margin * (fixed + cap * per_it)
+    cycles = target.cpi * worst
+    period_cycles = ts * target.clock_hz
+    left = 1.0 - cycles / period_cycles
+    fit = (f"fitted on {cost.solves} iterating solves at H = {', '.join(map(str, cost.horizons))} "
+           f"(largest error {100 * cost.max_rel_error:.1f} %, added as a margin)")
+    note = [
+        f"derived from {name}",
+        f"on {target.name} at {target.clock_hz / 1e6:g} MHz: {budget_instr:.0f} instructions at one per cycle.",
+        f"Measured {float_type} cost (make target-costs, QEMU -icount, {fit}):",
+        f"  fixed {cost.fixed[0]:.0f} + {cost.fixed[1]:.0f} H = {fixed:.0f} instructions at H = {horizon},",
+        f"  per iteration {cost.per_iteration[0]:.0f} + {cost.per_iteration[1]:.0f} H = {per_it:.0f} instructions.",
+        f"cap = floor((budget / {margin:.3f} - fixed) / per iteration) = {derived}"
+        + (f", at most the robot file's solver.max_iter {robot_max_iter}: {cap}." if derived > robot_max_iter else "."),
+        f"A solve at the cap: at most {worst:.0f} instructions (instructions are a lower bound on cycles).",
+        f"Estimated cycles at {target.cpi:g} cycles per instruction: {cycles:.0f} = {1e6 * cycles / target.clock_hz:.0f} us,",
+        f"  assumed because {target.cpi_note}",
+        f"Share of the control period ({ts * 1e3:g} ms) left for the rest of the flight software at that estimate: "
+        f"{100 * left:.0f} %" + (" (the budget overruns the period at the assumed CPI: give a smaller "
+                                  "--budget-us)." if left < 0 else "."),
+    ]
+    return IterationCap(cap, tuple(note))

@@ -1,0 +1,189 @@
+"""`make target-costs`: measure the generated solver's cost on a board and write it into
+codegen/targets.toml (the data the generator derives MPC_MAX_ITER from, codegen/budget.py).
+
+For each horizon H: generate the solver for the board with the robot file's cap (not one from a
+budget, so no solve is cut short), cross-compile it, and run on QEMU (-icount: instruction counts)
+the closed-loop states of the PIL samples in flight order, warm-started, and as many states of
+`mpcgen check`'s distribution (codegen.tune.sample_instances, seeded by H) each cold (reset before
+it): nearly all of those have active bounds, so the iteration counts spread.  One least-squares fit over every iterating
+solve of every horizon, in relative error:
+
+    instructions = (f0 + f1 H) + (p0 + p1 H) x iterations
+
+(the Riccati passes of one iteration and the fixed part, prologue, exact solve, shift, clamp,
+both run over the H stages).  The fit's largest relative error over those solves is recorded and
+used by the generator as a margin: most of it is the stopping test's dual part (two adjoint
+passes), formed only on the iterations whose primal part passes, which the iteration count alone
+does not tell.  The solves that take the unconstrained shortcut (0 iterations)
+are cheaper than the fixed part and are not in the fit.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+BEGIN = "# --- solver cost on the boards: written by `make target-costs` (firmware_sim/pil/costs.py), do not edit ---"
+END = "# --- end of solver cost ---"
+DEFAULT_HORIZONS = (10, 20, 30)
+SAMPLES_PER_HORIZON = 60
+
+
+def measure(config, target_name: str, horizon: int, float_type: str, samples: int, work: Path,
+            say=lambda msg: None) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+    """(instructions, iterations) of every solve on the board at ``horizon``, and (nx, nu)."""
+    from codegen.render import GenerateOptions, generate  # noqa: PLC0415
+    from codegen.tune import sample_instances  # noqa: PLC0415
+
+    from firmware_sim.pil.cross import PREFIX, build_firmware  # noqa: PLC0415
+    from firmware_sim.pil.runner import Samples, closed_loop_samples, run_on_target  # noqa: PLC0415
+    from firmware_sim.solver import load  # noqa: PLC0415
+
+    cfg = config.replace("mpc", horizon=horizon)
+    say(f"H={horizon}: generating for {target_name} ({float_type}, the robot file's cap)")
+    g = generate(cfg, work / f"h{horizon}" / "solver",
+                 GenerateOptions(target=target_name, float_type=float_type, prefix=PREFIX, cap_in_time=False))
+    build = build_firmware(g.out_dir, work / f"h{horizon}" / "build")
+    with load(g.out_dir) as host:      # the same C on the host flies the loop the states come from
+        warm = closed_loop_samples(cfg, host.problem, host.solver, samples)
+        prob = host.problem
+    drawn = sample_instances(prob, samples, seed=horizon)
+    cold = Samples(x0=np.array([d.x0 + prob.x_trim for d in drawn]),
+                   ref=np.array([d.ref + prob.x_trim for d in drawn]),
+                   reset=np.ones(len(drawn), dtype=bool), origin=[])
+    both = Samples(x0=np.concatenate([warm.x0, cold.x0]), ref=np.concatenate([warm.ref, cold.ref]),
+                   reset=np.concatenate([warm.reset, cold.reset]), origin=warm.origin)
+    say(f"H={horizon}: {len(both)} solves on QEMU {build.machine}")
+    run = run_on_target(build, both)
+    return run.instructions.astype(float), run.record.iterations.astype(int), (g.data.prob.nx, g.data.prob.nu)
+
+
+def fit_costs(horizons, instructions, iterations) -> dict:
+    """The joint least-squares fit over the iterating solves (iterations > 0) of every horizon."""
+    H = np.concatenate([np.full(len(i), h, dtype=float) for h, i in zip(horizons, instructions)])
+    ins = np.concatenate(instructions)
+    its = np.concatenate(iterations).astype(float)
+    keep = its > 0
+    H, ins, its = H[keep], ins[keep], its[keep]
+    if len(set(H)) < 2 or len(ins) < 4 or any(len(set(its[H == h])) < 2 for h in set(H)):
+        raise ValueError("too few iterating solves with distinct iteration counts to fit the cost")
+    design = np.column_stack([np.ones_like(H), H, its, its * H])
+    # in relative terms (rows divided by the measured count): a 2000-iteration solve must not
+    # outweigh the 20- to 60-iteration solves the cap is about
+    coef, *_ = np.linalg.lstsq(design / ins[:, None], np.ones_like(ins), rcond=None)
+    rel = np.abs(design @ coef - ins) / ins
+    return {"fixed": [float(coef[0]), float(coef[1])], "per_iteration": [float(coef[2]), float(coef[3])],
+            "horizons": sorted(int(h) for h in set(H)), "solves": int(len(ins)),
+            "max_rel_error": float(rel.max()), "rms_rel_error": float(np.sqrt(np.mean(rel ** 2))),
+            "iterations_range": [int(its.min()), int(its.max())]}
+
+
+def _cost_tables(text: str) -> tuple[str, dict]:
+    """(the file without its cost block, {(target, float): table lines})."""
+    import tomllib  # noqa: PLC0415
+    if BEGIN in text:
+        head, rest = text.split(BEGIN, 1)
+        block = rest.split(END, 1)[0]
+    else:
+        head, block = text, ""
+    tables = {}
+    for name, fields in tomllib.loads(block).items():
+        for ft, c in fields.get("cost", {}).items():
+            tables[(name, ft)] = c
+    return head.rstrip("\n") + "\n", tables
+
+
+def _table(target: str, float_type: str, c: dict) -> str:
+    def num(v):
+        return f"{v:.1f}"
+    lines = [f"[{target}.cost.{float_type}]",
+             f"nx = {c['nx']}",
+             f"nu = {c['nu']}",
+             f"fixed = [{num(c['fixed'][0])}, {num(c['fixed'][1])}]                # instructions: a + b H",
+             f"per_iteration = [{num(c['per_iteration'][0])}, {num(c['per_iteration'][1])}]       # instructions: a + b H",
+             f"horizons = [{', '.join(map(str, c['horizons']))}]",
+             f"solves = {c['solves']}",
+             f"max_rel_error = {c['max_rel_error']:.4f}"]
+    if "rms_rel_error" in c:
+        lines[-1] += f"      # rms {c['rms_rel_error']:.4f}; iterations {c['iterations_range'][0]}..{c['iterations_range'][1]}"
+    return "\n".join(lines) + "\n"
+
+
+def write_costs(path: Path, measured: dict) -> None:
+    """Rewrite the cost block of the targets file ``path``: ``measured`` {(target, float): fit}
+    replaces those tables, the others stay.  Atomic (a temporary file renamed over it)."""
+    from codegen.targets import parse_targets  # noqa: PLC0415
+    head, tables = _cost_tables(path.read_text(encoding="utf-8"))
+    tables.update(measured)
+    body = "\n".join(_table(t, ft, tables[(t, ft)]) for t, ft in sorted(tables))
+    text = f"{head}\n{BEGIN}\n{body}{END}\n"
+    parse_targets(text)                          # never write a file the generator cannot read
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".targets-", suffix=".toml")
+    with os.fdopen(fd, "w", encoding="utf-8") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from codegen.cli import add_robot_arguments, config_from_args  # noqa: PLC0415
+    from codegen.robot import ConfigError  # noqa: PLC0415
+    from codegen.targets import get_target, targets_file  # noqa: PLC0415
+
+    from firmware_sim.pil import PilError  # noqa: PLC0415
+    from firmware_sim.sil.build import BuildError  # noqa: PLC0415
+
+    p = argparse.ArgumentParser(prog="python -m firmware_sim.pil.costs", description=__doc__.splitlines()[0])
+    add_robot_arguments(p)
+    p.add_argument("--target", action="append", help="board (repeatable; default: every board with a QEMU machine)")
+    p.add_argument("--horizons", default=",".join(map(str, DEFAULT_HORIZONS)), help="default 10,20,30")
+    p.add_argument("--samples", type=int, default=SAMPLES_PER_HORIZON, metavar="N",
+                   help=f"closed-loop states (warm) and check states (cold) per horizon, each (default {SAMPLES_PER_HORIZON})")
+    p.add_argument("--file", metavar="TOML", help="the targets file to rewrite (default codegen/targets.toml)")
+    args = p.parse_args(argv)
+
+    def say(msg: str) -> None:
+        print(f"target-costs: {msg}", file=sys.stderr, flush=True)
+
+    try:
+        horizons = tuple(int(h) for h in args.horizons.split(","))
+        if len(horizons) < 2 or len(set(horizons)) != len(horizons) or min(horizons) < 1:
+            raise ValueError
+    except ValueError:
+        print(f"target-costs: error: --horizons {args.horizons}: expected two or more distinct positive integers",
+              file=sys.stderr)
+        return 2
+    path = Path(args.file) if args.file else Path(str(targets_file()))
+    try:
+        config = config_from_args(args)
+        from codegen.targets import TARGETS  # noqa: PLC0415
+        names = args.target or [t.name for t in TARGETS.values() if t.qemu_machine]
+        measured = {}
+        with tempfile.TemporaryDirectory(prefix="mpcgen-costs-") as work:
+            for name in names:
+                target = get_target(name)
+                ins, its, sizes = [], [], None
+                for h in horizons:
+                    i, k, sizes = measure(config, name, h, target.float, args.samples, Path(work) / name, say)
+                    ins.append(i)
+                    its.append(k)
+                fit = fit_costs(horizons, ins, its)
+                measured[(name, target.float)] = {"nx": sizes[0], "nu": sizes[1], **fit}
+                print(f"target-costs: {name} {target.float}: instructions = {fit['fixed'][0]:.0f} + "
+                      f"{fit['fixed'][1]:.0f} H + ({fit['per_iteration'][0]:.0f} + {fit['per_iteration'][1]:.0f} H) "
+                      f"x iterations over {fit['solves']} iterating solves at H = {args.horizons} "
+                      f"(iterations {fit['iterations_range'][0]}..{fit['iterations_range'][1]}): largest error "
+                      f"{100 * fit['max_rel_error']:.2f} %, rms {100 * fit['rms_rel_error']:.2f} %")
+        write_costs(path, measured)
+    except (ConfigError, PilError, BuildError, ValueError) as err:
+        print(f"target-costs: error: {err}", file=sys.stderr)
+        return 2
+    print(f"target-costs: wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
