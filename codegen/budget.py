@@ -13,6 +13,7 @@ Pure: no measurement here, so generating twice gives the same bytes.
 from __future__ import annotations
 
 import math
+import textwrap
 from dataclasses import dataclass
 
 from .robot import ConfigError
@@ -85,9 +86,14 @@ def iteration_cap(target: Target, float_type: str, nx: int, nu: int, horizon: in
         + (f", at most the robot file's solver.max_iter {robot_max_iter}: {cap}." if derived > robot_max_iter else "."),
         f"A solve at the cap: at most {worst:.0f} instructions (instructions are a lower bound on cycles).",
         f"Estimated cycles at {target.cpi:g} cycles per instruction: {cycles:.0f} = {1e6 * cycles / target.clock_hz:.0f} us,",
-        f"  assumed because {target.cpi_note}",
+        f"  assumed because {target.cpi_note.rstrip('.')}.",
         f"Share of the control period ({ts * 1e3:g} ms) left for the rest of the flight software at that estimate: "
-        f"{100 * left:.0f} %" + (" (the budget overruns the period at the assumed CPI: give a smaller "
-                                  "--budget-us)." if left < 0 else "."),
+        f"{100 * left:.0f} %" + (" (at the assumed CPI a solve at the cap overruns the period: give --budget-us "
+                                  "the share the solver may take)." if left < 0 else "."),
     ]
-    return IterationCap(cap, tuple(note))
+    return IterationCap(cap, tuple(wrapped for line in note for wrapped in _wrap(line)))
+
+
+def _wrap(line: str, width: int = 96) -> list[str]:
+    indent = line[:len(line) - len(line.lstrip())] + "  "
+    return textwrap.wrap(line, width, subsequent_indent=indent, break_on_hyphens=False) or [line]
