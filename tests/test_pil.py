@@ -21,6 +21,7 @@ from codegen.render import GenerateOptions, data_arrays, generate
 from firmware_sim.pil.cross import ALLOWED_UNDEFINED, Bounds, _run, _tool, build_firmware, size_report
 from firmware_sim.pil.protocol import count_vectors
 from firmware_sim.pil.qemu import run_firmware
+from firmware_sim.sil.build import CompiledSolver
 from firmware_sim.pil.runner import (add_pil_arguments, closed_loop_samples, compare, replay_on_host, run_on_target,
                                      run_pil)
 
@@ -72,12 +73,16 @@ def test_instruction_counter_counts_instructions(cross):
     assert np.all(np.abs(extra[4:] - short.mean()) <= 1.25 + 12 * wraps[4:])
 
 
-def test_target_commands_match_host(cross, samples, on_target, solver, solver_float):
+def test_target_commands_match_host(cross, samples, on_target, tuned_config, tmp_path):
     g, build = cross
+    # the host solvers at the target's cap (derived from its budget): float64, and the folder itself
+    cap = g.data.settings.max_iter
+    assert cap < tuned_config.solver.max_iter, "the board's cap is one in time, not the robot file's"
+    solver = CompiledSolver(generate(tuned_config.replace("solver", max_iter=cap), tmp_path / "host64").out_dir)
     host64 = replay_on_host(solver, samples)
     result = compare(on_target, host64, 1e-2)
     assert result["max_abs_diff"] <= 1e-2, result
-    assert result["status_mismatches"] == 0, result
+    assert result["status_mismatches_off_cap"] == 0, result      # float64 may converge where float32 hits the cap
     its = on_target.record.iterations
     assert its.max() > 0 and (its == 0).any(), "the samples must exercise ADMM and the unconstrained optimum"
     lo, hi = g.data.prob.u_min + g.data.prob.u_trim, g.data.prob.u_max + g.data.prob.u_trim
@@ -85,7 +90,7 @@ def test_target_commands_match_host(cross, samples, on_target, solver, solver_fl
         "the samples must include saturated commands"
     # The same C in the same float type on the host: IEEE arithmetic without contraction or
     # reassociation (-std=c99, no fast-math) gives the same bits on both ISAs.
-    same = replay_on_host(solver if build.layout.double else solver_float, samples)
+    same = replay_on_host(solver if build.layout.double else CompiledSolver(g.out_dir), samples)
     np.testing.assert_array_equal(on_target.record.u, same.u)
     np.testing.assert_array_equal(its, same.iterations)
     np.testing.assert_array_equal(on_target.record.status, same.status)
@@ -96,6 +101,22 @@ def test_instruction_counts_are_deterministic(on_target, samples):
     same_work = ins[(its == 0) & ~samples.reset]      # warm-started, unconstrained optimum accepted
     assert same_work.size >= 3 and np.ptp(same_work) <= 1e-3 * same_work.min()
     assert ins[its > 0].min() > same_work.max()       # every ADMM solve costs more than the shortcut
+
+
+def test_measured_cost_data_is_current(cross, on_target):
+    """codegen/targets.toml's cost model (make target-costs) predicts these solves within the error it
+    records: fails when a solver change makes the recorded costs, hence the derived cap, stale."""
+    g, build = cross
+    cost = g.target.solver_cost("float" if not build.layout.double else "double")
+    assert cost is not None and (cost.nx, cost.nu) == (g.data.prob.nx, g.data.prob.nu)
+    its, ins = on_target.record.iterations, on_target.instructions
+    H = g.data.prob.horizon
+    model = cost.fixed_at(H) + cost.per_iteration_at(H) * its
+    rel = np.abs(model - ins)[its > 0] / ins[its > 0]
+    assert rel.size >= 2 and rel.max() <= cost.max_rel_error, (rel, "run make target-costs")
+    # and the cap it derives keeps a solve at the cap within one control period of instructions
+    assert (1 + cost.max_rel_error) * (cost.fixed_at(H) + g.data.settings.max_iter * cost.per_iteration_at(H)) \
+        <= g.data.prob.ts * g.target.clock_hz
 
 
 def test_painted_stack_agrees_with_call_graph_bound(cross, on_target):
@@ -140,7 +161,8 @@ def test_mpcgen_pil_end_to_end(tmp_path, generated, capsys):
     assert run_pil(args) == 0
     report = json.loads(out.read_text())
     assert report["passed"] and report["target"] == "cortex-m4f" and report["samples"] == 4
-    assert report["max_abs_diff"] <= 1e-2 and report["status_mismatches"] == 0
+    assert report["max_abs_diff"] <= 1e-2 and report["status_mismatches_off_cap"] == 0
+    assert report["same_precision"]["status_mismatches"] == 0
     assert report["same_precision"]["identical_commands"]
     assert 0 < report["instructions"]["median"] <= report["instructions"]["max"]
     assert report["flash_bytes"] <= 128 * 1024 and report["ram_bytes"] <= 32 * 1024

@@ -164,7 +164,7 @@ def test_pil_flies_a_host_float_folder_on_the_m4f(generated_float, tmp_path, cap
     report = json.loads(out.read_text())
     assert report["passed"] and report["float"] == "float" and report["target"] == "cortex-m4f"
     assert report["solver"]["folder"] == str(generated_float.out_dir)
-    assert report["same_precision"]["identical_commands"] and report["status_mismatches"] == 0
+    assert report["same_precision"]["identical_commands"] and report["status_mismatches_off_cap"] == 0
 
 
 def test_committed_folder_is_described_by_its_problem_file(config):

@@ -155,6 +155,8 @@ def instruction_summary(instructions, iterations) -> dict:
 
 def compare(target: TargetRun, host: SolveRecord, tolerance: float) -> dict:
     import numpy as np  # noqa: PLC0415
+
+    from codegen.admm import MAX_ITER  # noqa: PLC0415
     diff = np.abs(target.record.u - host.u).max(axis=1)
     statuses = {}
     for s in target.record.status:
@@ -165,6 +167,9 @@ def compare(target: TargetRun, host: SolveRecord, tolerance: float) -> dict:
         "worst_sample": int(diff.argmax()),
         "commands_over_tolerance": int((diff > tolerance).sum()),
         "status_mismatches": int((target.record.status != host.status).sum()),
+        # other than at the iteration cap, where float32 and float64 (their own tolerances) may part
+        "status_mismatches_off_cap": int(((target.record.status != host.status) & (target.record.status != MAX_ITER)
+                                          & (host.status != MAX_ITER)).sum()),
         "iteration_mismatches": int((target.record.iterations != host.iterations).sum()),
         "status_counts": dict(sorted(statuses.items())),
     }
@@ -248,8 +253,12 @@ def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int = 5
     if result["commands_over_tolerance"]:
         failures.append(f"{result['commands_over_tolerance']} commands differ from the host float64 solver "
                         f"by more than {tolerance:g} N (max {result['max_abs_diff']:.3g} N)")
-    if result["status_mismatches"]:
-        failures.append(f"{result['status_mismatches']} statuses differ from the host float64 solver")
+    if result["status_mismatches_off_cap"]:
+        failures.append(f"{result['status_mismatches_off_cap']} statuses differ from the host float64 solver "
+                        "(other than at the iteration cap)")
+    if (on_target.record.status != same.status).any():
+        failures.append(f"{int((on_target.record.status != same.status).sum())} statuses differ from the host's "
+                        f"{size.float_type} build of the same solver")
     its = on_target.record.iterations
     same_diff = np.abs(on_target.record.u - same.u)
     return {
@@ -272,6 +281,7 @@ def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int = 5
             "max_abs_diff": float(same_diff.max()),
             "identical_commands": bool((same_diff == 0).all()),
             "iteration_mismatches": int((its != same.iterations).sum()),
+            "status_mismatches": int((on_target.record.status != same.status).sum()),
         },
         "iterations": {"median": float(np.median(its)), "max": int(its.max())},
         "instructions": instruction_summary(on_target.instructions, its),
