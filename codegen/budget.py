@@ -55,7 +55,7 @@ def iteration_cap(target: Target, float_type: str, nx: int, nu: int, horizon: in
             return IterationCap(robot_max_iter, (
                 f"from the robot file (solver.max_iter): {target.name} has no clock, so the cap stays",
                 "generous enough that accuracy never depends on it (--target BOARD derives one in time)."))
-        return IterationCap(robot_max_iter, (f"from the robot file (solver.max_iter): {why}.",))
+        return IterationCap(robot_max_iter, tuple(_wrap(f"from the robot file (solver.max_iter): {why}.")))
     budget_s = ts if budget_us is None else budget_us * 1e-6
     budget_instr = budget_s * target.clock_hz
     margin = 1.0 + cost.max_rel_error

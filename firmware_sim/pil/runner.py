@@ -284,6 +284,7 @@ def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int = 5
             "status_mismatches": int((on_target.record.status != same.status).sum()),
         },
         "iterations": {"median": float(np.median(its)), "max": int(its.max())},
+        "max_iter": int(flown.settings["max_iter"]),
         "instructions": instruction_summary(on_target.instructions, its),
         "instruction_clock": f"QEMU -icount shift=5, SysTick on the 25 MHz processor clock: "
                              f"instructions = ticks x {INSTRUCTIONS_PER_TICK:g}",
@@ -414,7 +415,8 @@ def summary(report: dict) -> str:
         f"pil {report['target']} ({report['float']} on QEMU {report['machine']}), {report['samples']} closed-loop "
         f"solves: {'PASSED' if report['passed'] else 'FAILED'}",
         f"  commands  max |u_target - u_host64| {report['max_abs_diff']:.2e} N (tolerance {report['tolerance_n']:g} N), "
-        f"status mismatches {report['status_mismatches']}; {same_text}",
+        f"status mismatches {report['status_mismatches']} ({report['status_mismatches_off_cap']} other than at the "
+        f"cap {report['max_iter']}); {same_text}",
         f"  per solve iterations median {its['median']:g} max {its['max']}; instructions median {ins['median']:.0f} "
         f"max {ins['max']:.0f}{per_it}",
         f"  memory    flash {report['flash_bytes']} B, RAM {report['ram_bytes']} B, stack {report['stack_bytes']} B "
