@@ -66,7 +66,7 @@ def test_unpriced_targets_keep_the_robot_files_cap():
     assert iteration_cap(host, "double", 6, 6, 20, 0.01, 2000).max_iter == 2000
     assert iteration_cap(m4f, "double", 6, 6, 20, 0.01, 777).max_iter == 777        # no double cost
     note = iteration_cap(m4f, "float", 4, 2, 20, 0.01, 777)                          # other sizes
-    assert note.max_iter == 777 and "measured for nx = 6, nu = 6, not 4, 2" in note.note[0]
+    assert note.max_iter == 777 and "measured for nx = 6, nu = 6, not 4, 2" in " ".join(note.note)
     with pytest.raises(ConfigError, match=r"^--budget-us 500: cannot be priced: target host has no clock"):
         iteration_cap(host, "double", 6, 6, 20, 0.01, 2000, 500.0)
     with pytest.raises(ConfigError, match=r"^--budget-us 500: cannot be priced: .*no measured double solver cost"):
