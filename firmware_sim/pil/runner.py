@@ -155,6 +155,8 @@ def instruction_summary(instructions, iterations) -> dict:
 
 def compare(target: TargetRun, host: SolveRecord, tolerance: float) -> dict:
     import numpy as np  # noqa: PLC0415
+
+    from codegen.admm import MAX_ITER  # noqa: PLC0415
     diff = np.abs(target.record.u - host.u).max(axis=1)
     statuses = {}
     for s in target.record.status:
@@ -165,6 +167,9 @@ def compare(target: TargetRun, host: SolveRecord, tolerance: float) -> dict:
         "worst_sample": int(diff.argmax()),
         "commands_over_tolerance": int((diff > tolerance).sum()),
         "status_mismatches": int((target.record.status != host.status).sum()),
+        # other than at the iteration cap, where float32 and float64 (their own tolerances) may part
+        "status_mismatches_off_cap": int(((target.record.status != host.status) & (target.record.status != MAX_ITER)
+                                          & (host.status != MAX_ITER)).sum()),
         "iteration_mismatches": int((target.record.iterations != host.iterations).sum()),
         "status_counts": dict(sorted(statuses.items())),
     }
@@ -265,8 +270,12 @@ def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int = 5
     if result["commands_over_tolerance"]:
         failures.append(f"{result['commands_over_tolerance']} commands differ from the host float64 solver "
                         f"by more than {tolerance:g} N (max {result['max_abs_diff']:.3g} N)")
-    if result["status_mismatches"]:
-        failures.append(f"{result['status_mismatches']} statuses differ from the host float64 solver")
+    if result["status_mismatches_off_cap"]:
+        failures.append(f"{result['status_mismatches_off_cap']} statuses differ from the host float64 solver "
+                        "(other than at the iteration cap)")
+    if (on_target.record.status != same.status).any():
+        failures.append(f"{int((on_target.record.status != same.status).sum())} statuses differ from the host's "
+                        f"{size.float_type} build of the same solver")
     its = on_target.record.iterations
     same_diff = np.abs(on_target.record.u - same.u)
     if stack_over := [v for v in (at_cap["stack_bytes"],) if v > bounds.stack_bytes]:
@@ -298,6 +307,7 @@ def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int = 5
         },
         "exact_optimum": exact,
         "iterations": {"median": float(np.median(its)), "max": int(its.max())},
+        "max_iter": int(flown.settings["max_iter"]),
         "instructions": instruction_summary(on_target.instructions, its),
         "instruction_clock": f"QEMU -icount shift=5, SysTick on the 25 MHz processor clock: "
                              f"instructions = ticks x {INSTRUCTIONS_PER_TICK:g}",
@@ -321,7 +331,9 @@ def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int = 5
 
 def same_settings(config, settings: dict):
     """The robot config with rho fixed to what the target's generation chose (``settings``: the
-    folder's recorded ones), so the float64 twin has exactly the target's settings, untuned."""
+    folder's recorded ones) and the target's iteration cap (derived from its budget), so the
+    float64 twin has exactly the target's settings, untuned."""
+    config = config.replace("solver", max_iter=int(settings["max_iter"]))
     if config.solver.rho != "auto":
         return config
     return config.replace("solver", rho=[settings["rho_input"], settings["rho_state"]])
@@ -439,7 +451,8 @@ def summary(report: dict) -> str:
         f"pil {report['target']} ({report['float']} on QEMU {report['machine']}), {report['samples']} closed-loop "
         f"solves: {'PASSED' if report['passed'] else 'FAILED'}",
         f"  commands  max |u_target - u_host64| {report['max_abs_diff']:.2e} N (tolerance {report['tolerance_n']:g} N), "
-        f"status mismatches {report['status_mismatches']}; {same_text}",
+        f"status mismatches {report['status_mismatches']} ({report['status_mismatches_off_cap']} other than at the "
+        f"cap {report['max_iter']}); {same_text}",
         f"  per solve iterations median {its['median']:g} max {its['max']}; instructions median {ins['median']:.0f} "
         f"max {ins['max']:.0f}{per_it}",
         f"  at the cap {report['instructions_at_cap']:.0f} instructions ({report['at_cap']['iterations']} iterations, "
