@@ -261,6 +261,7 @@ class AdmmReference:
     def __init__(self, data: AdmmData):
         self.data = data
         p = data.prob
+        self.ut = np.zeros((p.horizon, p.nu))    # input targets of the last solve (offset-free QP)
         self.reset()
         self._weights = [data.stage2] * (p.horizon - 1) + [data.terminal2]
 
@@ -309,13 +310,16 @@ class AdmmReference:
             J += 0.5 * float(e @ (self._weights[k] @ e))
         return J
 
-    def objective(self, x0: np.ndarray, ref: np.ndarray, U: np.ndarray) -> float:
-        """Eq (9): Σ (x_p − r_p)ᵀM(x_p − r_p) + terminal L + Σ u_pᵀ N u_p (deviation U)."""
+    def objective(self, x0: np.ndarray, ref: np.ndarray, U: np.ndarray, aff: np.ndarray | None = None) -> float:
+        """Eq (9): Σ (x_p − r_p)ᵀM(x_p − r_p) + terminal L + Σ u_pᵀ N u_p (deviation U; ``aff``:
+        the affine term per stage of the offset-free QP)."""
         p = self.data.prob
         X = np.empty((p.horizon, p.nx))
         x = x0
         for k in range(p.horizon):
             x = p.A @ x + p.B @ U[k]
+            if aff is not None:
+                x = x + aff[k]
             X[k] = x
         return self._objective_of(U, X, ref)
 
@@ -325,8 +329,14 @@ class AdmmReference:
         self.y_x = np.vstack([self.y_x[1:], np.zeros((1, self.y_x.shape[1]))])
 
     # -- the solve ------------------------------------------------------------------------
-    def solve(self, x0_abs: np.ndarray, ref_abs: np.ndarray, trace: bool = False) -> SolveResult:
-        """One MPC solve for the measured state and the reference r_1 … r_H (absolute)."""
+    def solve(self, x0_abs: np.ndarray, ref_abs: np.ndarray, trace: bool = False,
+              offset: tuple[np.ndarray, np.ndarray] | None = None) -> SolveResult:
+        """One MPC solve for the measured state and the reference r_1 … r_H (absolute).
+
+        ``offset = (u_target, aff)`` (H×nu, H×nx) solves the offset-free QP of ``<prefix>_step`` in
+        v = u − u_target: dynamics x_{k+1} = A x_k + B v_k + aff_k (aff_k = B u_target,k + Ed d),
+        input bounds u_min − u_target,k … u_max − u_target,k, cost ‖v‖_N + ‖x − r‖_M; the warm start
+        is shifted in u and re-expressed in v.  None: the plain QP (u_target = 0, aff = 0)."""
         d, p, s = self.data, self.data.prob, self.data.settings
         A, B, H = p.A, p.B, p.horizon
         x0_abs = np.asarray(x0_abs, dtype=float).reshape(p.nx)
@@ -337,19 +347,25 @@ class AdmmReference:
                                iterations=0, prim_res=0.0, dual_res=0.0, objective=0.0)
         x0 = x0_abs - p.x_trim
         ref = ref_abs - p.x_trim
+        ut_prev = self.ut
+        self.ut = np.zeros((H, p.nu)) if offset is None else np.asarray(offset[0], dtype=float).reshape(H, p.nu)
+        aff = None if offset is None else np.asarray(offset[1], dtype=float).reshape(H, p.nx)
         free = np.empty((H, p.nx))
         xf = x0
         for k in range(H):
             xf = A @ xf
+            if aff is not None:
+                xf = xf + aff[k]
             free[k] = xf
         W = np.array(self._weights)
         c = np.einsum("kij,kj->ki", W, free - ref)      # 2 Q̄ (Φx0 − R), per stage
         lo_x, hi_x = p.x_min - free, p.x_max - free     # state rows, shifted by Φx0
-        lo_u, hi_u = p.u_min, p.u_max
+        lo_u, hi_u = (p.u_min, p.u_max) if offset is None else (p.u_min - self.ut, p.u_max - self.ut)
 
         result_trace: list[float] = []
         if self.warm:
             self._shift_warm_start()
+            self.x = self.x + (np.vstack([ut_prev[1:], ut_prev[-1:]]) - self.ut)
         else:
             self.level = s.rho_levels // 2
         iterations = 0
@@ -388,7 +404,7 @@ class AdmmReference:
                 iterations = it
                 prim, pscale = self._primal_residual(x, Gx, z_u, z_x)
                 if trace:
-                    result_trace.append(self.objective(x0, ref, np.clip(x, lo_u, hi_u)))
+                    result_trace.append(self.objective(x0, ref, np.clip(x, lo_u, hi_u), aff))
                 if it % s.check_interval == 0 or it == s.max_iter:
                     # The dual residual costs two adjoint passes: formed only when the primal test
                     # passes, for the ρ rule, and at the cap (the C does the same).
@@ -414,9 +430,10 @@ class AdmmReference:
                                iterations=iterations, prim_res=0.0, dual_res=0.0, objective=0.0)
         if not np.all(np.isfinite(self.x)):
             return numerical_error()
-        U_abs = U + p.u_trim
+        U_abs = U + p.u_trim if offset is None else np.clip((U + self.ut) + p.u_trim, p.u_min + p.u_trim,
+                                                             p.u_max + p.u_trim)
         with np.errstate(over="ignore", invalid="ignore"):
-            cost = self._objective_of(U, Gx_exact + free, ref) if accepted else self.objective(x0, ref, U)
+            cost = self._objective_of(U, Gx_exact + free, ref) if accepted else self.objective(x0, ref, U, aff)
         if not (np.isfinite(cost) and np.isfinite(prim) and np.isfinite(dual)):
             return numerical_error()
         return SolveResult(u=U_abs[0].copy(), U=U_abs, status=status, iterations=iterations,

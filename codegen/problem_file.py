@@ -67,19 +67,28 @@ def problem_tables(prob: MpcProblem) -> dict[str, Any]:
     return out
 
 
+def config_sections(config: RobotConfig) -> tuple[str, ...]:
+    """The robot file's tables a problem file records: [estimator] only when it is not the default
+    (absent = off), so that a folder generated without it is byte-identical to earlier ones."""
+    from .robot import EstimatorFileSettings  # noqa: PLC0415
+    extra = ("estimator",) if config.estimator != EstimatorFileSettings() else ()
+    return ("robot", "mpc", "solver") + extra
+
+
 def problem_document(*, prob: MpcProblem, settings: Any, rho_note: tuple[str, ...], config: RobotConfig | None,
                      generator: str, version: str, prefix: str, target: str, float_type: str,
-                     robot_file: str, files: dict[str, str], data_file: str) -> str:
+                     robot_file: str, files: dict[str, str], data_file: str, offset_free: dict | None = None) -> str:
     """The problem file's text for a folder whose other files have the contents ``files``."""
     doc = {
         "format": FORMAT, "format_version": FORMAT_VERSION, "generator": generator, "version": version,
         "prefix": prefix, "target": target, "float": float_type, "robot_file": robot_file,
         "robot_config": None if config is None else {name: asdict(getattr(config, name))
-                                                     for name in ("robot", "mpc", "solver")},
+                                                     for name in config_sections(config)},
         "problem": problem_tables(prob),
         "settings": asdict(settings), "rho_note": list(rho_note),
         "files": {name: sha256_text(text) for name, text in sorted(files.items())},
         "data_sha256": sha256_text(files[data_file]),
+        **({} if offset_free is None else {"offset_free": offset_free}),   # <prefix>_step's gains
     }
     return _dumps({**doc, "problem_sha256": sha256_text(_dumps(doc))})
 

@@ -22,6 +22,7 @@ from .condense import MpcProblem, condense, problem_from_config
 from .robot import ConfigError, RobotConfig
 from .targets import Target, check_horizon, get_target
 from .tune import choose_rho, choose_soft_weight
+from .offset_step import offset_arrays, offset_document, offset_for_config, offset_note, settings_from_file
 from .output import check_out_dir, write_files
 from .problem_file import problem_document, problem_name
 
@@ -245,9 +246,10 @@ def _check_fit(prob: MpcProblem, target: Target, double: bool, levels: int, sour
 
 
 def render_context(source_name: str, prob: MpcProblem, data: AdmmData, target: Target, double: bool,
-                   prefix: str, rho_note: tuple[str, ...]) -> dict:
+                   prefix: str, rho_note: tuple[str, ...], offset=None, offset_note: tuple[str, ...] = ()) -> dict:
     P = prefix.upper()
-    arrays = data_arrays(data, P)
+    arrays = data_arrays(data, P) + ([] if offset is None else offset_arrays(offset, P))
+    est = offset is not None     # <prefix>_step: the QP in v = u - u_target, per-stage input bounds
     for a in arrays:
         a["rows"] = _rows(a["values"], a["row"], double)
     return dict(
@@ -255,7 +257,10 @@ def render_context(source_name: str, prob: MpcProblem, data: AdmmData, target: T
         double=double, nx=prob.nx, nu=prob.nu, horizon=prob.horizon, n=prob.n,
         nu_packed=prob.nu * (prob.nu + 1) // 2, nx_packed=prob.nx * (prob.nx + 1) // 2, ts=prob.ts,
         settings=data.settings, rho_note=rho_note, arrays=arrays,
-        fmt=lambda v: repr(float(v)),
+        fmt=lambda v: repr(float(v)), est=est, offset=offset, offset_note=offset_note,
+        u_lo="ws.lo_u[k * NU + i]" if est else f"{prefix}_u_min[i]",
+        u_hi="ws.hi_u[k * NU + i]" if est else f"{prefix}_u_max[i]",
+        u_shift=" + ws.ut[k * NU + i]" if est else "",
     )
 
 
@@ -299,13 +304,16 @@ def generate(config: RobotConfig, out_dir: str | Path, options: GenerateOptions 
     """Generate the solver for a robot file into ``out_dir`` (nothing partial on failure)."""
     check_out_dir(out_dir)         # fail before the offline work, not after it
     prob, data, target, double, note = build(config, options)
+    with progress.stage("estimator gains"):
+        offset = offset_for_config(config, prob)
     return write_solver(out_dir, data, target, double, options.prefix, note,
-                        robot_name=config.robot.name, source_name=Path(config.source).name, config=config)
+                        robot_name=config.robot.name, source_name=Path(config.source).name, config=config,
+                        offset=offset)
 
 
 def write_solver(out_dir: str | Path, data: AdmmData, target: Target, double: bool, prefix: str,
                  note: tuple[str, ...], robot_name: str, source_name: str,
-                 config: RobotConfig | None = None) -> Generated:
+                 config: RobotConfig | None = None, offset=None) -> Generated:
     """Render the ADMM data of any problem (any nx, nu, horizon) and write the files, with the
     problem file that describes them (``config``: the robot file they came from, if any)."""
     out_dir = Path(out_dir)
@@ -316,7 +324,11 @@ def write_solver(out_dir: str | Path, data: AdmmData, target: Target, double: bo
     env = _environment()
     rendered = {}
     with progress.stage("render", total=len(MANIFEST)):
-        ctx = render_context(source_name, prob, data, target, double, prefix, note)
+        est_note, est_doc = (), None
+        if offset is not None:
+            est_settings = settings_from_file(config.estimator)
+            est_note, est_doc = offset_note(offset, est_settings), offset_document(offset, est_settings)
+        ctx = render_context(source_name, prob, data, target, double, prefix, note, offset, est_note)
         for template, output in MANIFEST:
             rendered[output.replace("mpc", prefix, 1)] = env.get_template(template).render(**ctx)
             progress.tick()
@@ -330,11 +342,13 @@ def write_solver(out_dir: str | Path, data: AdmmData, target: Target, double: bo
         "memory_estimate": memory_estimate(prob, double, data.settings.rho_levels),
         "data_sha256": hashlib.sha256(rendered[data_name].encode()).hexdigest(),
     }
+    if offset is not None:       # <prefix>_step exists (absent key: the plain solver, as before)
+        context_json["estimator"] = {"nd": offset.nd, "delay_steps": offset.delay, "feedforward": offset.feedforward}
     rendered[f"{prefix}_context.json"] = json.dumps(context_json, indent=2, sort_keys=True) + "\n"
     rendered[problem_name(prefix)] = problem_document(
         prob=prob, settings=data.settings, rho_note=note, config=config, generator="mpcgen", version=__version__,
         prefix=prefix, target=target.name, float_type=context_json["float"], robot_file=source_name,
-        files=rendered, data_file=data_name)
+        files=rendered, data_file=data_name, offset_free=est_doc)
     write_files(out_dir, rendered)
     return Generated(out_dir=out_dir, prefix=prefix, data=data, target=target, double=double,
                      files=tuple(sorted(rendered)))

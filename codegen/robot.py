@@ -77,10 +77,23 @@ class SolverSettings:
 
 
 @dataclass(frozen=True)
+class EstimatorFileSettings:
+    """[estimator] (optional, issue 11): the offset-free, delay-aware <prefix>_step; absent = off."""
+    enabled: bool = False
+    feedforward: bool = False
+    delay_steps: int = 0
+    angle_noise_deg: float = 0.1
+    rate_noise_deg_s: float = 0.5
+    state_process_std: float = 1e-2
+    disturbance_accel_std: float = 0.1
+
+
+@dataclass(frozen=True)
 class RobotConfig:
     robot: RobotParams
     mpc: MpcSettings
     solver: SolverSettings
+    estimator: EstimatorFileSettings = EstimatorFileSettings()
     source: str = field(default="<memory>", compare=False)
     notices: tuple[str, ...] = field(default=(), compare=False)   # retired keys read (load_robot)
 
@@ -88,7 +101,7 @@ class RobotConfig:
         """A copy with fields of one section changed, validated like the file."""
         current = dataclasses.asdict(getattr(self, section))
         current.update(changes)
-        raw = {name: dataclasses.asdict(getattr(self, name)) for name in ("robot", "mpc", "solver")}
+        raw = {name: dataclasses.asdict(getattr(self, name)) for name in ("robot", "mpc", "solver", "estimator")}
         raw[section] = current
         raw["schema"] = SCHEMA_VERSION       # the fields are today's: no retired-key mapping
         return _build(raw, self.source)
@@ -147,6 +160,16 @@ _SCHEMA: dict[str, dict[str, Field]] = {
         "rho_levels": Field("int", positive, 5, "rho ladder x 10^-2 ... 10^2"),
         "adapt_interval": Field("int", positive, 25, "ladder step every 25 iterations"),
     },
+    "estimator": {
+        "enabled": Field("bool", None, False, "off: no <prefix>_step, today's solver exactly"),
+        "feedforward": Field("bool", None, False, "input weight centred on hover, not on the reference's inputs"),
+        "delay_steps": Field("int", nonneg, 0, "nominal measurement delay of the flight computer, steps"),
+        "angle_noise_deg": Field("float", positive, 0.1, "measurement noise on the angles (1 sigma), deg"),
+        "rate_noise_deg_s": Field("float", positive, 0.5, "measurement noise on the rates (1 sigma), deg/s"),
+        "state_process_std": Field("float", positive, 1e-2, "model error per step on each state, rad, rad/s"),
+        "disturbance_accel_std": Field("float", positive, 0.1,
+                                       "disturbance random walk per step, as angular acceleration, rad/s^2"),
+    },
 }
 
 # Retired keys, oldest first: Retired(table, key, since=the schema version that retires it,
@@ -155,7 +178,7 @@ _SCHEMA: dict[str, dict[str, Field]] = {
 #   Retired("solver", "eps_abs_f32", 2, "eps_abs_float32", "renamed"),
 RETIRED: tuple[Retired, ...] = ()
 
-_CLASSES = {"robot": RobotParams, "mpc": MpcSettings, "solver": SolverSettings}
+_CLASSES = {"robot": RobotParams, "mpc": MpcSettings, "solver": SolverSettings, "estimator": EstimatorFileSettings}
 
 
 def _notify(message: str) -> None:
@@ -193,6 +216,13 @@ def _check_consistency(config: RobotConfig) -> None:
     blo, bhi = r.booster_force
     if not blo <= 0.0 <= bhi:
         raise ConfigError(f"{src}: robot.booster_force: hover infeasible: needs 0 N from each booster, outside [{blo}, {bhi}] N")
+    e = config.estimator
+    if e.feedforward and not e.enabled:
+        raise ConfigError(f"{src}: estimator.feedforward: needs estimator.enabled = true (both run in <prefix>_step)")
+    if e.delay_steps and not e.enabled:
+        raise ConfigError(f"{src}: estimator.delay_steps: needs estimator.enabled = true (delay compensation runs in <prefix>_step)")
+    if e.delay_steps > 20:
+        raise ConfigError(f"{src}: estimator.delay_steps: {e.delay_steps} steps, at most 20")
 
 
 def config_from_tables(raw: dict[str, Any], source: str) -> RobotConfig:

@@ -166,7 +166,11 @@ class WordOr:
 
 
 def coerce(where: str, kind: Any, value: Any) -> Any:
-    """``value`` as ``kind``: "str", "int", "float", ("floats", n) or :class:`WordOr`."""
+    """``value`` as ``kind``: "str", "bool", "int", "float", ("floats", n) or :class:`WordOr`."""
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+        return value
     if kind == "str":
         return get_str(where, value)
     if kind == "int":
@@ -187,7 +191,7 @@ def coerce(where: str, kind: Any, value: Any) -> Any:
 def _describe(kind: Any) -> str:
     if isinstance(kind, tuple):
         return f"a list of {kind[1]} numbers"
-    return {"int": "an integer", "float": "a finite number", "str": "a string"}[kind]
+    return {"bool": "true or false", "int": "an integer", "float": "a finite number", "str": "a string"}[kind]
 
 
 def _values(v: Any) -> list:

@@ -38,9 +38,15 @@ def _context(folder: Path) -> dict:
     return json.loads(files[0].read_text())
 
 
-def _cdef(prefix: str, double: bool) -> str:
+def _cdef(prefix: str, double: bool, estimator: bool = False) -> str:
     f = "double" if double else "float"
     p = prefix
+    step = f"""
+int {p}_step(const {p}_float *y, const {p}_float *ref, {p}_float *u, {p}_info *info);
+void {p}_estimator_reset(void);
+void {p}_disturbance({p}_float *d);
+void {p}_last_qp({p}_float *x0, {p}_float *u_target, {p}_float *d);
+""" if estimator else ""
     return f"""
 typedef {f} {p}_float;
 typedef struct {{
@@ -51,7 +57,7 @@ int {p}_solve_trace(const {p}_float *x0, const {p}_float *ref, {p}_float *u, {p}
                     {p}_float *cost_trace, int cost_trace_len);
 const {p}_float *{p}_input_sequence(void);
 void {p}_reset(void);
-"""
+""" + step
 
 
 def compile_solver(folder: str | Path, extra_cflags: tuple[str, ...] = ()):
@@ -67,6 +73,7 @@ def compile_solver(folder: str | Path, extra_cflags: tuple[str, ...] = ()):
         digest.update(path.read_bytes())
     flags = SIL_CFLAGS + tuple(extra_cflags)
     digest.update(" ".join(flags).encode())
+    digest.update(_cdef(prefix, double, "estimator" in ctx).encode())
     digest.update(sys.version.encode())
     key = digest.hexdigest()[:16]
     modname = f"_mpcsil_{prefix}_{key}"
@@ -75,7 +82,7 @@ def compile_solver(folder: str | Path, extra_cflags: tuple[str, ...] = ()):
     found = sorted(build_dir.glob(f"{modname}*.so"))
     if not found:
         ffi = cffi.FFI()
-        ffi.cdef(_cdef(prefix, double))
+        ffi.cdef(_cdef(prefix, double, "estimator" in ctx))
         ffi.set_source(modname, f'#include "{prefix}_solver.h"\n',
                        sources=[str(s) for s in sources], include_dirs=[str(folder)],
                        extra_compile_args=list(flags))
@@ -130,6 +137,10 @@ class CompiledSolver:
         self._info = self.ffi.new(f"{p}_info *")
         self._u = np.zeros(self.nu, dtype=self.dtype)
         self._trace = np.zeros(self.max_iter, dtype=self.dtype)    # <PREFIX>_COST_TRACE_LEN entries
+        est = c.get("estimator")
+        self.has_step = est is not None     # <prefix>_step: offset-free, delay-aware (issue 11)
+        self.nd = est["nd"] if est else 0
+        self.delay_steps = est["delay_steps"] if est else 0
 
     def _ptr(self, a: np.ndarray):
         return self.ffi.cast(f"{self._ctype} *", self.ffi.from_buffer(a))
@@ -156,4 +167,33 @@ class CompiledSolver:
         buf = self.ffi.buffer(self._sequence(), self.horizon * self.nu * np.dtype(self.dtype).itemsize)
         return np.frombuffer(buf, dtype=self.dtype).reshape(self.horizon, self.nu).astype(float)
 
+    # -- <prefix>_step (folders generated with [estimator] enabled) -----------------------------
+    def _lib_step(self, name: str):
+        if not self.has_step:
+            raise BuildError(f"{self.prefix}: generated without [estimator]: no {self.prefix}_{name}")
+        return getattr(self.lib, f"{self.prefix}_{name}")
 
+    def step(self, y, ref):
+        """(u, info) of ``<prefix>_step`` for the measurement y (nx, absolute) and reference (H×nx)."""
+        y = np.ascontiguousarray(y, dtype=self.dtype).reshape(self.nx)
+        ref = np.ascontiguousarray(ref, dtype=self.dtype).reshape(self.horizon * self.nx)
+        self._lib_step("step")(self._ptr(y), self._ptr(ref), self._ptr(self._u), self._info)
+        i = self._info
+        return self._u.astype(float), SolveInfo(i.status, i.iterations, float(i.prim_res), float(i.dual_res),
+                                                float(i.objective))
+
+    def estimator_reset(self) -> None:
+        self._lib_step("estimator_reset")()
+
+    def disturbance(self) -> np.ndarray:
+        d = np.zeros(self.nd, dtype=self.dtype)
+        self._lib_step("disturbance")(self._ptr(d))
+        return d.astype(float)
+
+    def last_qp(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(x0, u_target (H×nu), d) of the QP the last solve solved, deviations from the trim."""
+        x0 = np.zeros(self.nx, dtype=self.dtype)
+        ut = np.zeros(self.horizon * self.nu, dtype=self.dtype)
+        d = np.zeros(self.nd, dtype=self.dtype)
+        self._lib_step("last_qp")(self._ptr(x0), self._ptr(ut), self._ptr(d))
+        return x0.astype(float), ut.reshape(self.horizon, self.nu).astype(float), d.astype(float)

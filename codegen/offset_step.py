@@ -1,0 +1,144 @@
+"""``<prefix>_step`` (issue 11): what the generator renders for it, and its numpy twin.
+
+:mod:`codegen.estimator` holds the design (disturbance model, Kalman gain, targets); this module
+turns it into the generated C's data arrays and notes, and :class:`StepTwin` runs, step for step,
+what ``templates/mpc_step.c.j2`` runs: the estimator update, the delay compensation with the
+buffer of sent commands, the input targets, then the offset-free QP through
+:meth:`codegen.admm.AdmmReference.solve` (``offset=``), the QP in v = u − u_target.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .admm import INVALID_INPUT, AdmmData, AdmmReference, SolveResult
+from .estimator import EstimatorSettings, OffsetFreeData, input_targets, robot_offset_free_data
+
+BLS_REG = 1e-9          # estimator.input_target's regularisation (the C's bls_H carries it)
+
+
+def settings_from_file(e) -> EstimatorSettings:
+    """The robot file's [estimator] (codegen.robot.EstimatorFileSettings, degrees) in SI units."""
+    return EstimatorSettings(enabled=e.enabled, feedforward=e.feedforward, delay_steps=e.delay_steps,
+                             angle_noise_std=np.deg2rad(e.angle_noise_deg), rate_noise_std=np.deg2rad(e.rate_noise_deg_s),
+                             state_process_std=e.state_process_std, disturbance_accel_std=e.disturbance_accel_std)
+
+
+def offset_for_config(config, prob) -> OffsetFreeData | None:
+    """The offset-free data of a robot file whose [estimator] is enabled (None: off)."""
+    if config is None or not config.estimator.enabled:
+        return None
+    return robot_offset_free_data(config, prob, settings_from_file(config.estimator))
+
+
+def bls_hessian(off: OffsetFreeData) -> np.ndarray:
+    """H of the input target's box least squares, as :func:`codegen.estimator.input_target` forms it."""
+    Hm = off.T.T @ off.torque_weight @ off.T
+    return Hm + BLS_REG * np.trace(Hm) / len(Hm) * np.eye(len(Hm))
+
+
+def offset_arrays(off: OffsetFreeData, P: str) -> list[dict]:
+    """The const arrays ``<prefix>_step`` adds to <prefix>_data.c (layout: y += M'x, see render.py)."""
+    nx, nd, nu = off.nx, off.nd, off.B.shape[1]
+    spec = [
+        ("est_L_T", off.L.T.ravel(), f"{P}_NX * ({P}_NX + {P}_ND)", nx + nd,
+         "Kalman gain L' (current form, steady state from the DARE), row-major"),
+        ("Ed_T", off.Ed.T.ravel(), f"{P}_ND * {P}_NX", nx, "Ed' row-major: disturbance torque -> state (ZOH)"),
+        ("torque_ls_T", off.torque_ls.T.ravel(), f"{P}_NX * {P}_ND", nd,
+         "(Ed'M Ed)^-1 Ed'M, transposed: torque a reference step needs"),
+        ("min_norm_T", off.min_norm.T.ravel(), f"{P}_ND * {P}_NU", nu, "least N-norm rotor forces of a torque, transposed"),
+        ("bls_H", bls_hessian(off).ravel(), f"{P}_NU * {P}_NU", nu, "T'(Ed'M Ed)T + reg: box least squares Hessian"),
+        ("bls_WT", (off.torque_weight @ off.T).ravel(), f"{P}_ND * {P}_NU", nu, "(Ed'M Ed) T: box least squares linear term"),
+        ("d_limit", off.d_limit, f"{P}_ND", None, "box on the disturbance estimate, N m"),
+    ]
+    return [dict(name=n, values=np.asarray(v, dtype=float), size_expr=e, row=r, doc=d) for n, v, e, r, d in spec]
+
+
+def observer_poles(off: OffsetFreeData) -> np.ndarray:
+    """Eigenvalues of the estimate's error dynamics (I − L C) A_a (current form)."""
+    nz = off.Aa.shape[0]
+    Ca = np.hstack([np.eye(off.nx), np.zeros((off.nx, off.nd))])
+    return np.linalg.eigvals((np.eye(nz) - off.L @ Ca) @ off.Aa)
+
+
+def offset_note(off: OffsetFreeData, s: EstimatorSettings) -> tuple[str, ...]:
+    rad = float(np.abs(observer_poles(off)).max())
+    return (f"observer: steady-state Kalman gain (DARE); noise angle {np.rad2deg(s.angle_noise_std):g} deg, "
+            f"rate {np.rad2deg(s.rate_noise_std):g} deg/s,",
+            f"process {s.state_process_std:g} per state, disturbance walk {s.disturbance_accel_std:g} rad/s^2 x J; "
+            f"slowest error pole |z| = {rad:.6f}",
+            "d estimate clamped to +-" + ", ".join(f"{v:.4g}" for v in off.d_limit) + " N m (4x the rotors' authority)")
+
+
+def offset_document(off: OffsetFreeData, s: EstimatorSettings) -> dict:
+    """What the problem file records about the generated ``<prefix>_step`` (gains computed offline)."""
+    return {"nd": off.nd, "delay_steps": off.delay, "feedforward": off.feedforward,
+            "L": off.L.tolist(), "Ed": off.Ed.tolist(), "d_limit": off.d_limit.tolist(),
+            "observer_pole_radius": float(np.abs(observer_poles(off)).max()), "note": list(offset_note(off, s))}
+
+
+class StepTwin:
+    """Numpy twin of ``<prefix>_step`` (and ``_estimator_reset``, ``_disturbance``, ``_last_qp``)."""
+
+    def __init__(self, off: OffsetFreeData, admm: AdmmData):
+        self.off, self.admm = off, admm
+        self.prob = admm.prob
+        self.solver = AdmmReference(admm)
+        self.last_x0 = np.zeros(self.prob.nx)
+        self.last_dist = np.zeros(off.nd)
+        self.estimator_reset()
+
+    def estimator_reset(self) -> None:
+        nz = self.off.nx + self.off.nd
+        self.z_prior, self.z_post = np.zeros(nz), np.zeros(nz)
+        self.sent = np.zeros((self.off.delay, self.prob.nu))
+        self.started = False
+
+    @property
+    def disturbance(self) -> np.ndarray:
+        return self.z_prior[self.off.nx:].copy()
+
+    @property
+    def last_qp(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(x0, u_target (H×nu), d) of the last solve, deviations (as ``<prefix>_last_qp``)."""
+        return self.last_x0.copy(), self.solver.ut.copy(), self.last_dist.copy()
+
+    def _commit(self, u_dev: np.ndarray) -> None:
+        o, nx = self.off, self.off.nx
+        applied = self.sent[0] if o.delay else u_dev
+        d = self.z_post[nx:]
+        self.z_prior = np.concatenate([o.A @ self.z_post[:nx] + o.B @ applied + o.Ed @ d, d])
+        if o.delay:
+            self.sent = np.vstack([self.sent[1:], u_dev])
+
+    def step(self, y_abs, ref_abs) -> SolveResult:
+        o, p, nx = self.off, self.prob, self.off.nx
+        H = p.horizon
+        y = np.asarray(y_abs, dtype=float).reshape(nx)
+        ref = np.asarray(ref_abs, dtype=float).reshape(H, nx)
+        limit = self.admm.settings.input_limit
+        valid = bool(np.all(np.abs(y) <= limit) and np.all(np.abs(ref) <= limit))   # False for NaN
+        if not valid:
+            safe = self.admm.safe_u
+            if self.started:
+                self.z_post = self.z_prior.copy()
+                self._commit(safe - p.u_trim)
+            return SolveResult(u=safe.copy(), U=np.tile(safe, (H, 1)), status=INVALID_INPUT, iterations=0,
+                               prim_res=0.0, dual_res=0.0, objective=0.0)
+        yd = y - p.x_trim
+        if not self.started:
+            self.z_prior = np.concatenate([yd, np.zeros(o.nd)])
+            self.started = True
+        z = self.z_prior + o.L @ (yd - self.z_prior[:nx])
+        z[nx:] = np.clip(z[nx:], -o.d_limit, o.d_limit)
+        self.z_post = z
+        d = z[nx:].copy()
+        x = z[:nx].copy()
+        for s in self.sent:
+            x = o.A @ x + o.B @ s + o.Ed @ d
+        ut = input_targets(o, ref - p.x_trim, d)
+        aff = ut @ p.B.T + o.Ed @ d
+        res = self.solver.solve(x + p.x_trim, ref, offset=(ut, aff))
+        if res.status != INVALID_INPUT:
+            self.last_x0, self.last_dist = (x + p.x_trim) - p.x_trim, d
+        self._commit(res.u - p.u_trim)
+        return res
