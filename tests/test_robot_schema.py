@@ -105,7 +105,10 @@ def test_readme_lists_every_optional_key_with_its_default():
         for name, f in fields.items():
             if f.default is REQUIRED:
                 continue
-            default = f.default if isinstance(f.default, str) else f"{f.default:g}"
+            if isinstance(f.default, bool):
+                default = "true" if f.default else "false"
+            else:
+                default = f.default if isinstance(f.default, str) else f"{f.default:g}"
             assert re.search(rf"`{table}\.{name}`\s*\|\s*`{re.escape(str(default))}`", section), (table, name)
     assert f"current schema: {SCHEMA_VERSION}" in section
 
