@@ -343,7 +343,8 @@ def write_solver(out_dir: str | Path, data: AdmmData, target: Target, double: bo
         "data_sha256": hashlib.sha256(rendered[data_name].encode()).hexdigest(),
     }
     if offset is not None:       # <prefix>_step exists (absent key: the plain solver, as before)
-        context_json["estimator"] = {"nd": offset.nd, "delay_steps": offset.delay, "feedforward": offset.feedforward}
+        context_json["estimator"] = {"nd": offset.nd, "delay_steps": offset.delay, "feedforward": offset.feedforward,
+                                     "Ed": offset.Ed.tolist()}
     rendered[f"{prefix}_context.json"] = json.dumps(context_json, indent=2, sort_keys=True) + "\n"
     rendered[problem_name(prefix)] = problem_document(
         prob=prob, settings=data.settings, rho_note=note, config=config, generator="mpcgen", version=__version__,

@@ -34,6 +34,11 @@ def add_simulate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--float", dest="float_type", choices=("float", "double"),
                    help="float type of the generated solver (default double; with --solver: the folder's)")
     p.add_argument("--no-osqp", action="store_true", help="skip the per-step OSQP cross-check")
+    p.add_argument("--delay-steps", type=int, default=0, metavar="N",
+                   help="the plant's true measurement delay, control steps (default 0)")
+    p.add_argument("--noise", action="store_true",
+                   help="measure with the shipped campaign.toml's sensor noise ([sensing] angle_noise_deg, rate_noise_deg_s)")
+    p.add_argument("--noise-seed", type=int, default=0, metavar="S", help="seed of that noise (default 0)")
     p.add_argument("--campaign", metavar="FILE", help="replay one sample of a campaign.json")
     p.add_argument("--sample", type=int, metavar="I", help="the sample index to replay (with --campaign)")
     p.add_argument("--json", required=True, metavar="FILE", help="write the metrics here")
@@ -61,6 +66,19 @@ def solver_line(loaded) -> str:
     return f"solver: {loaded.folder} ({what})"
 
 
+def _sensing(args: argparse.Namespace):
+    """--delay-steps and --noise as the campaign's Sensing (noise levels of the shipped campaign.toml)."""
+    import math  # noqa: PLC0415
+    from firmware_sim.sil.loop import Sensing  # noqa: PLC0415
+    angle = rate = 0.0
+    if args.noise:
+        import tomllib  # noqa: PLC0415
+        from firmware_sim.campaign.spec import default_campaign_path  # noqa: PLC0415
+        sensing = tomllib.loads(default_campaign_path().read_text())["sensing"]
+        angle, rate = math.radians(sensing["angle_noise_deg"]), math.radians(sensing["rate_noise_deg_s"])
+    return Sensing(angle_noise_std=angle, rate_noise_std=rate, delay_steps=args.delay_steps, seed=args.noise_seed)
+
+
 def run_simulate(args: argparse.Namespace) -> int:
     from firmware_sim.sil.scenarios import scenario  # noqa: PLC0415
     from firmware_sim.sil.loop import metrics, run_closed_loop  # noqa: PLC0415
@@ -78,6 +96,9 @@ def run_simulate(args: argparse.Namespace) -> int:
         scen = scenario(args.scenario)
     except KeyError as err:
         raise ConfigError(f"--scenario: {err.args[0]}") from None
+    if args.delay_steps < 0:
+        raise ConfigError(f"--delay-steps {args.delay_steps}: must be 0 or more")
+    sensing = _sensing(args)
     x0 = _parse_x0(args.x0)
     if x0 is not None:
         scen = replace(scen, x0_deg=x0)
@@ -91,9 +112,12 @@ def run_simulate(args: argparse.Namespace) -> int:
         flown = {"folder": None if loaded.scratch is not None else str(loaded.folder),   # None: generated
                  "robot_file": doc["robot_file"], "float": doc["float"], "data_sha256": doc["data_sha256"]}
         traj = run_closed_loop(loaded.solver, loaded.problem, loaded.config.robot, scen,
-                               cross_check=not args.no_osqp, seconds=args.seconds)
+                               cross_check=not args.no_osqp, seconds=args.seconds, sensing=sensing)
     m = metrics(traj, loaded.problem)
     m["solver"] = flown
+    m["controller"] = "step" if getattr(loaded.solver, "has_step", False) else "solve"   # <prefix>_step: issue 11
+    m["sensing"] = {"angle_noise_std_rad": sensing.angle_noise_std, "rate_noise_std_rad_s": sensing.rate_noise_std,
+                    "delay_steps": sensing.delay_steps, "seed": sensing.seed}
     write_json(args.json, m)
     print(_summary_line(m))
     return 0

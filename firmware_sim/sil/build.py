@@ -141,6 +141,7 @@ class CompiledSolver:
         self.has_step = est is not None     # <prefix>_step: offset-free, delay-aware (issue 11)
         self.nd = est["nd"] if est else 0
         self.delay_steps = est["delay_steps"] if est else 0
+        self.Ed = np.asarray(est["Ed"], dtype=float) if est else None   # disturbance torque -> state (ZOH)
 
     def _ptr(self, a: np.ndarray):
         return self.ffi.cast(f"{self._ctype} *", self.ffi.from_buffer(a))

@@ -12,6 +12,7 @@ import scipy.sparse as sp
 
 from codegen.osqp_quiet import quiet_stdout
 from codegen.condense import CondensedQP, MpcProblem, condense
+from codegen.estimator import offset_free_vectors
 from codegen.model import euler_rate_matrix
 from codegen.robot import RobotParams
 
@@ -45,9 +46,20 @@ class OsqpOracle:
             self.solver.setup(sp.csc_matrix(np.triu(qp.P)), q, sp.csc_matrix(qp.C), l, u, eps_abs=eps, eps_rel=eps,
                               polishing=polish, max_iter=200000, verbose=False, polish_refine_iter=10)
 
-    def solve(self, x0_dev: np.ndarray, ref_dev: np.ndarray) -> tuple[np.ndarray | None, str, np.ndarray | None]:
-        """(U deviation H×nu or None, status, y) for the deviation state and reference."""
+    def solve(self, x0_dev: np.ndarray, ref_dev: np.ndarray, offset=None) -> tuple[np.ndarray | None, str, np.ndarray | None]:
+        """(U deviation H×nu or None, status, y) for the deviation state and reference.  ``offset =
+        (u_target H×nu, aff H×nx)``: the offset-free QP of ``<prefix>_step`` in v = u − u_target
+        (free response with x_k = A x_{k-1} + aff_k, input rows u_min − u_target,k …); U is then v."""
         q, l, u = self.qp.vectors(x0_dev, ref_dev)
+        if offset is not None:
+            prob, (ut, aff) = self.qp.prob, offset
+            F, f = [], np.zeros(prob.nx)
+            for a in np.asarray(aff).reshape(prob.horizon, prob.nx):
+                f = prob.A @ f + a
+                F.append(f)
+            q, l, u = offset_free_vectors(self.qp, x0_dev, ref_dev, np.zeros_like(ut), np.concatenate(F))
+            l[:prob.n] -= np.asarray(ut).ravel()
+            u[:prob.n] -= np.asarray(ut).ravel()
         self.solver.update(q=q, l=l, u=u)
         with quiet_stdout():
             res = self.solver.solve(raise_error=False)
@@ -84,6 +96,7 @@ class Trajectory:
     osqp_diff: list[float] = field(default_factory=list)     # NaN where not compared
     osqp_status: list[str] = field(default_factory=list)
     disturbance: list[np.ndarray] = field(default_factory=list)  # body torque, N m
+    d_hat: list[np.ndarray] = field(default_factory=list)    # <prefix>_step's estimate of it (0 without)
     position: list[np.ndarray] = field(default_factory=list)
     cost_trace: list[np.ndarray] = field(default_factory=list)
     diverged: bool = False
@@ -92,7 +105,7 @@ class Trajectory:
     def arrays(self) -> dict[str, np.ndarray]:
         return {k: np.asarray(getattr(self, k)) for k in
                 ("t", "x", "ref", "u", "iterations", "solver_call_us", "plant_step_us", "loop_glue_us", "objective",
-                 "osqp_diff", "disturbance", "position")}
+                 "osqp_diff", "disturbance", "d_hat", "position")}
 
 
 @dataclass(frozen=True)
@@ -110,13 +123,18 @@ def run_closed_loop(solver: CompiledSolver, prob: MpcProblem, robot: RobotParams
                     sensing: Sensing = Sensing(), progress=None, plant_model=Plant) -> Trajectory:
     """Fly ``scen`` with the generated solver in the loop (starts from ``reset``).
 
-    The metrics use the true attitude; the controller gets it through ``sensing``.
+    The metrics use the true attitude; the controller gets it through ``sensing``.  A solver
+    generated with [estimator] flies ``<prefix>_step`` (estimator reset first), and the OSQP
+    cross-check solves the QP the C solved (its x0, input targets and disturbance, ``last_qp``).
     ``plant_model(robot, variation)`` builds the plant (the fast Plant; tests pass the reference).
     The references of the whole flight and the sensor noise are computed before the first step
     (the same numbers as step by step: numpy draws and evaluates them in the same order)."""
     if solver.horizon != prob.horizon or solver.nx != prob.nx:
         raise ValueError("the compiled solver and the problem disagree on dimensions")
     solver.reset()
+    stepping = getattr(solver, "has_step", False)
+    if stepping:
+        solver.estimator_reset()
     plant = plant_model(robot, scen.plant)
     plant.state = initial_state(scen.x0_deg)
     oracle = OsqpOracle(condense(prob)) if cross_check else None
@@ -141,13 +159,19 @@ def run_closed_loop(solver: CompiledSolver, prob: MpcProblem, robot: RobotParams
         measured = history[max(0, len(history) - 1 - sensing.delay_steps)]
         r = horizons[k]
         call_start = clock()
-        out = solver.solve(measured, r, trace=trace)
+        out = solver.step(measured, r) if stepping else solver.solve(measured, r, trace=trace)
         call_us = (clock() - call_start) * 1e6
         u, info = out[0], out[1]
         diff, ostatus, oracle_us = float("nan"), "skipped", 0.0
         if oracle is not None:
             oracle_start = clock()
-            U_ref, ostatus, _ = oracle.solve(measured - prob.x_trim, r - prob.x_trim)
+            if stepping:
+                x0d, ut, dd = solver.last_qp()
+                aff = ut @ prob.B.T + solver.Ed @ dd
+                U_ref, ostatus, _ = oracle.solve(x0d, r - prob.x_trim, (ut, aff))
+                U_ref = None if U_ref is None else U_ref + ut
+            else:
+                U_ref, ostatus, _ = oracle.solve(measured - prob.x_trim, r - prob.x_trim)
             if U_ref is not None and info.status == 0:
                 diff = float(np.abs(solver.input_sequence() - prob.u_trim - U_ref).max())
             oracle_us = (clock() - oracle_start) * 1e6
@@ -162,6 +186,7 @@ def run_closed_loop(solver: CompiledSolver, prob: MpcProblem, robot: RobotParams
         traj.osqp_diff.append(diff)
         traj.osqp_status.append(ostatus)
         traj.disturbance.append(scen.disturbance(t, plant.state)[0])
+        traj.d_hat.append(solver.disturbance() if stepping else np.zeros(3))
         traj.position.append(plant.position())
         if trace:
             traj.cost_trace.append(out[2])
