@@ -153,3 +153,21 @@ def test_float_step_builds_strict_and_without_libc(config, tmp_path):
     prob = g.data.prob
     u, info = c.step(prob.x_trim, np.tile(prob.x_trim, (prob.horizon, 1)))
     assert info.status == SOLVED and np.all(np.isfinite(u))
+
+
+def test_sil_flies_step_and_its_osqp_check_solves_the_qp_the_c_solved(pair):
+    """On the nonlinear plant under the saw: the cross-check is the v-QP with the C's x0, targets and
+    d (an oracle on the plain QP would differ by the targets, newtons), and d_hat tracks the torque."""
+    from firmware_sim.sil.loop import metrics, run_closed_loop
+    from firmware_sim.sil.scenarios import scenario
+    cfg, g, c, off = pair
+    prob = g.data.prob
+    traj = run_closed_loop(c, prob, cfg.robot, scenario("cutting_z"), seconds=4.0)
+    m = metrics(traj, prob)
+    assert m["osqp_compared_steps"] == m["steps"] == 400
+    assert m["osqp_max_abs_diff"] < 1e-3          # the double solver's eps 1e-7 on forces of O(10 N)
+    t = np.asarray(traj.t)
+    late = (t >= 3.0) & (t < 4.0)                  # the saw acts from 2 s: whole 4 Hz periods
+    true_d, d_hat = np.asarray(traj.disturbance)[late].mean(axis=0), np.asarray(traj.d_hat)[late].mean(axis=0)
+    assert abs(true_d[1]) > 1.0                    # the saw's steady pitch torque
+    assert abs(d_hat[1] - true_d[1]) < 0.1 * abs(true_d[1])
