@@ -190,8 +190,9 @@ def _rows(values: np.ndarray, row: int | None, double: bool) -> list[str]:
     return [", ".join(items[i:i + row]) + "," for i in range(0, len(items), row)]
 
 
-def memory_estimate(prob: MpcProblem, double: bool, levels: int = 5) -> dict[str, int]:
-    """Flash and RAM the solver will need (data + code estimate; workspace + stack)."""
+def memory_estimate(prob: MpcProblem, double: bool, levels: int = 5, offset=None) -> dict[str, int]:
+    """Flash and RAM the solver will need (data + code estimate; workspace + stack); ``offset``:
+    with <prefix>_step (its arrays, workspace and estimator state, templates/mpc_step.c.j2)."""
     size = 8 if double else 4
     nx, nu, H = prob.nx, prob.nu, prob.horizon
     L = levels
@@ -201,6 +202,10 @@ def memory_estimate(prob: MpcProblem, double: bool, levels: int = 5) -> dict[str
             + (3 + 3 * L) * nx + (6 + 2 * L) * nu)
     n, nxh = nu * H, nx * H
     work = 7 * n + 10 * nxh + nx + 1      # the ws struct of mpc_solver.c
+    if offset is not None:
+        nd, nz = offset.nd, nx + offset.nd
+        data += nx * nz + 2 * nd * nx + 3 * nd * nu + nu * nu + nd
+        work += 5 * n + nxh + nd + 1 + 2 * nz + max(offset.delay, 1) * nu + 1
     return {"flash_bytes": data * size + CODE_BYTES_ESTIMATE,
             "ram_bytes": work * size + 3 * max(n, nxh) * size + STACK_BYTES_ESTIMATE}
 
@@ -339,7 +344,7 @@ def write_solver(out_dir: str | Path, data: AdmmData, target: Target, double: bo
         "float": "double" if double else "float", "prefix": prefix,
         "nx": prob.nx, "nu": prob.nu, "horizon": prob.horizon, "ts": prob.ts,
         "settings": asdict(data.settings), "rho_note": list(note),
-        "memory_estimate": memory_estimate(prob, double, data.settings.rho_levels),
+        "memory_estimate": memory_estimate(prob, double, data.settings.rho_levels, offset),
         "data_sha256": hashlib.sha256(rendered[data_name].encode()).hexdigest(),
     }
     if offset is not None:       # <prefix>_step exists (absent key: the plain solver, as before)
