@@ -204,7 +204,7 @@ def memory_estimate(prob: MpcProblem, double: bool, levels: int = 5, offset=None
     work = 7 * n + 10 * nxh + nx + 1      # the ws struct of mpc_solver.c
     if offset is not None:
         nd, nz = offset.nd, nx + offset.nd
-        data += nx * nz + 2 * nd * nx + 3 * nd * nu + nu * nu + nd
+        data += nx * nz + 2 * nd * nx + 2 * nd * nu + nu * nu + nd
         work += 5 * n + nxh + nd + 1 + 2 * nz + max(offset.delay, 1) * nu + 1
     return {"flash_bytes": data * size + CODE_BYTES_ESTIMATE,
             "ram_bytes": work * size + 3 * max(n, nxh) * size + STACK_BYTES_ESTIMATE}

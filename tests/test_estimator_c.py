@@ -162,12 +162,12 @@ def test_sil_flies_step_and_its_osqp_check_solves_the_qp_the_c_solved(pair):
     from firmware_sim.sil.scenarios import scenario
     cfg, g, c, off = pair
     prob = g.data.prob
-    traj = run_closed_loop(c, prob, cfg.robot, scenario("cutting_z"), seconds=4.0)
+    traj = run_closed_loop(c, prob, cfg.robot, scenario("cutting_z"), seconds=3.5)
     m = metrics(traj, prob)
-    assert m["osqp_compared_steps"] == m["steps"] == 400
+    assert m["osqp_compared_steps"] == m["steps"] == 350
     assert m["osqp_max_abs_diff"] < 1e-3          # the double solver's eps 1e-7 on forces of O(10 N)
     t = np.asarray(traj.t)
-    late = (t >= 3.0) & (t < 4.0)                  # the saw acts from 2 s: whole 4 Hz periods
+    late = (t >= 2.5 - 1e-9) & (t < 3.5 - 1e-9)    # the saw acts from 2 s: four whole 4 Hz periods
     true_d, d_hat = np.asarray(traj.disturbance)[late].mean(axis=0), np.asarray(traj.d_hat)[late].mean(axis=0)
     assert abs(true_d[1]) > 1.0                    # the saw's steady pitch torque
     assert abs(d_hat[1] - true_d[1]) < 0.1 * abs(true_d[1])

@@ -43,6 +43,8 @@ def _cdef(prefix: str, double: bool, estimator: bool = False) -> str:
     p = prefix
     step = f"""
 int {p}_step(const {p}_float *y, const {p}_float *ref, {p}_float *u, {p}_info *info);
+int {p}_step_trace(const {p}_float *y, const {p}_float *ref, {p}_float *u, {p}_info *info,
+                   {p}_float *cost_trace, int cost_trace_len);
 void {p}_estimator_reset(void);
 void {p}_disturbance({p}_float *d);
 void {p}_last_qp({p}_float *x0, {p}_float *u_target, {p}_float *d);
@@ -174,14 +176,21 @@ class CompiledSolver:
             raise BuildError(f"{self.prefix}: generated without [estimator]: no {self.prefix}_{name}")
         return getattr(self.lib, f"{self.prefix}_{name}")
 
-    def step(self, y, ref):
-        """(u, info) of ``<prefix>_step`` for the measurement y (nx, absolute) and reference (H×nx)."""
+    def step(self, y, ref, trace: bool = False):
+        """(u, info[, cost_trace]) of ``<prefix>_step`` for the measurement y (nx, absolute) and the
+        reference (H×nx), as :meth:`solve`."""
         y = np.ascontiguousarray(y, dtype=self.dtype).reshape(self.nx)
         ref = np.ascontiguousarray(ref, dtype=self.dtype).reshape(self.horizon * self.nx)
-        self._lib_step("step")(self._ptr(y), self._ptr(ref), self._ptr(self._u), self._info)
+        if trace:
+            self._lib_step("step_trace")(self._ptr(y), self._ptr(ref), self._ptr(self._u), self._info,
+                                         self._ptr(self._trace), len(self._trace))
+        else:
+            self._lib_step("step")(self._ptr(y), self._ptr(ref), self._ptr(self._u), self._info)
         i = self._info
-        return self._u.astype(float), SolveInfo(i.status, i.iterations, float(i.prim_res), float(i.dual_res),
-                                                float(i.objective))
+        info = SolveInfo(i.status, i.iterations, float(i.prim_res), float(i.dual_res), float(i.objective))
+        if trace:
+            return self._u.astype(float), info, self._trace[:info.iterations].astype(float)
+        return self._u.astype(float), info
 
     def estimator_reset(self) -> None:
         self._lib_step("estimator_reset")()

@@ -159,7 +159,7 @@ def run_closed_loop(solver: CompiledSolver, prob: MpcProblem, robot: RobotParams
         measured = history[max(0, len(history) - 1 - sensing.delay_steps)]
         r = horizons[k]
         call_start = clock()
-        out = solver.step(measured, r) if stepping else solver.solve(measured, r, trace=trace)
+        out = solver.step(measured, r, trace=trace) if stepping else solver.solve(measured, r, trace=trace)
         call_us = (clock() - call_start) * 1e6
         u, info = out[0], out[1]
         diff, ostatus, oracle_us = float("nan"), "skipped", 0.0
