@@ -41,10 +41,12 @@ def fly(runs: list[FlownRun], solver, prob, robot, stream=None) -> None:
 
 
 def iteration_cap_replay(settings: dict, prob, run, cap: int = PAPER_FIRST_STEPS_ITERATIONS,
-                         early_s: float = EARLY_S) -> dict:
+                         early_s: float = EARLY_S, config=None) -> dict:
     """What an iteration cap would cost in the first steps: the recorded states of the first
     ``early_s`` are replayed (open loop, from reset) through the numpy twin of the generated
-    solver with its own settings and with ``max_iter = cap``; both are compared with OSQP."""
+    solver with its own settings and with ``max_iter = cap``; both are compared with OSQP.  A
+    solver with [estimator] (``config``) is replayed through the twin of ``<prefix>_step`` (the
+    recorded attitude as its noise-free, undelayed measurement) and OSQP solves that step's QP."""
     import dataclasses  # noqa: PLC0415
     import numpy as np  # noqa: PLC0415
     from codegen.admm import MAX_ITER, AdmmReference, AdmmSettings, build_admm_data  # noqa: PLC0415
@@ -52,8 +54,15 @@ def iteration_cap_replay(settings: dict, prob, run, cap: int = PAPER_FIRST_STEPS
     from firmware_sim.sil.loop import OsqpOracle  # noqa: PLC0415
     names = {f.name for f in dataclasses.fields(AdmmSettings)}
     base = AdmmSettings(**{k: v for k, v in settings.items() if k in names})
-    full = AdmmReference(build_admm_data(prob, base))
-    capped = AdmmReference(build_admm_data(prob, replace(base, max_iter=cap)))
+    from codegen.offset_step import StepTwin, offset_for_config  # noqa: PLC0415
+    off = offset_for_config(config, prob)
+    if off is None:
+        full = AdmmReference(build_admm_data(prob, base))
+        capped = AdmmReference(build_admm_data(prob, replace(base, max_iter=cap)))
+    else:
+        full = StepTwin(off, build_admm_data(prob, base))
+        capped = StepTwin(off, build_admm_data(prob, replace(base, max_iter=cap)))
+        full.solve, capped.solve = full.step, capped.step
     oracle = OsqpOracle(condense(prob))
     traj, scen = run.traj, run.scenario
     worst_full = worst_capped = 0.0
@@ -64,13 +73,23 @@ def iteration_cap_replay(settings: dict, prob, run, cap: int = PAPER_FIRST_STEPS
         x = np.asarray(traj.x[k])
         r = scen.reference.horizon(t, traj.ts, prob.horizon)
         a, b = full.solve(x, r), capped.solve(x, r)
-        U_ref, _, _ = oracle.solve(x - prob.x_trim, r - prob.x_trim)
+        if off is None:
+            U_ref, _, _ = oracle.solve(x - prob.x_trim, r - prob.x_trim)
+        else:                  # each twin's own v-QP (its estimate saw its own commands), in u
+            def step_qp(twin):
+                x0, ut, d = twin.last_qp
+                U, _, _ = oracle.solve(x0, r - prob.x_trim, (ut, ut @ prob.B.T + off.Ed @ d))
+                return None if U is None else U + ut
+            U_ref, U_ref_capped = step_qp(full), step_qp(capped)
         steps += 1
         same_iterations &= a.iterations == traj.iterations[k]
         hit_cap += b.status == MAX_ITER
+        if off is None:
+            U_ref_capped = U_ref
         if U_ref is not None:
             worst_full = max(worst_full, float(np.abs(a.U - prob.u_trim - U_ref).max()))
-            worst_capped = max(worst_capped, float(np.abs(b.U - prob.u_trim - U_ref).max()))
+        if U_ref_capped is not None:
+            worst_capped = max(worst_capped, float(np.abs(b.U - prob.u_trim - U_ref_capped).max()))
     return {"scenario": scen.name, "cap": cap, "steps": steps, "steps_reaching_cap": int(hit_cap),
             "replay_matches_c_iterations": bool(same_iterations),
             "max_abs_diff_uncapped_n": worst_full, "max_abs_diff_capped_n": worst_capped}
@@ -111,7 +130,7 @@ def measure(req: ReportRequest) -> Measured:
         by_name = {r.name: r for r in runs}
         plain = next((by_name[x.name] for x in selected if not is_disturbed(x) and not is_varied(x)),
                      by_name[selected[0].name])
-        cap = iteration_cap_replay(settings, prob, plain)
+        cap = iteration_cap_replay(settings, prob, plain, config=config)
         folder = str(loaded.folder) if req.solver_folder is not None else None
         context = getattr(solver, "context", {})
     finally:
