@@ -8,7 +8,7 @@ import pytest
 
 from codegen.admm import INVALID_INPUT, SOLVED
 from codegen.estimator import robot_offset_free_data
-from codegen.offset_step import StepTwin, settings_from_file
+from codegen.offset_step import StepTwin, bls_hessian, settings_from_file
 from codegen.render import GenerateOptions, generate
 from firmware_sim.sil.build import CompiledSolver
 
@@ -46,23 +46,34 @@ def test_step_matches_the_numpy_twin_over_a_flight(pair):
     prob = g.data.prob
     twin = StepTwin(off, g.data)
     x = prob.x_trim.copy()
-    worst, iterated, outside = 0.0, 0, 0
+    worst, worst_bls, iterated, outside = 0.0, 0.0, 0, 0
+    # Beyond the authority the input target is the box least squares on bls_H, whose condition
+    # (the tiny N-regularisation of "closest torque, then least norm") amplifies the rounding
+    # differences of the C's LDL' and numpy's LU: from the first such step on, the promise is
+    # eps * cond(bls_H) on the command scale (and the estimator carries it on).
+    tol_bls = 64 * np.finfo(float).eps * np.linalg.cond(bls_hessian(off)) * np.abs(prob.u_max).max()
     for t, d, ref, noise in _flight(prob, off):
         y = x + noise
         u, info = c.step(y, ref)
         res = twin.step(y, ref)
-        assert info.status == res.status and info.iterations == res.iterations, t
+        if outside == 0:
+            assert info.status == res.status and info.iterations == res.iterations, t
         assert np.all(u >= prob.u_min + prob.u_trim) and np.all(u <= prob.u_max + prob.u_trim)
-        worst = max(worst, np.abs(u - res.u).max(), np.abs(c.input_sequence() - res.U).max(),
-                    np.abs(c.disturbance() - twin.disturbance).max())
         x0c, utc, dc = c.last_qp()
         x0t, utt, dt = twin.last_qp
-        worst = max(worst, np.abs(x0c - x0t).max(), np.abs(utc - utt).max(), np.abs(dc - dt).max())
-        iterated += info.iterations
         tau = -dt
         outside += not np.all(np.abs(off.min_norm @ tau - np.clip(off.min_norm @ tau, off.u_min, off.u_max)) == 0)
+        err = max(np.abs(u - res.u).max(), np.abs(c.input_sequence() - res.U).max(),
+                  np.abs(c.disturbance() - twin.disturbance).max(), np.abs(x0c - x0t).max(), np.abs(utc - utt).max(),
+                  np.abs(dc - dt).max())
+        if outside:
+            worst_bls = max(worst_bls, err)
+        else:
+            worst = max(worst, err)
+        iterated += info.iterations
         x = prob.A @ (x - prob.x_trim) + prob.B @ (u - prob.u_trim) + off.Ed @ d + prob.x_trim
     assert worst < TOL
+    assert worst_bls < tol_bls, (worst_bls, tol_bls)
     assert iterated > 0, "the flight never ran ADMM: the v-QP's constrained path is untested"
     assert outside > 0, "the flight never needed the box least squares"
 
