@@ -30,7 +30,10 @@ typedef double mpc_float;
 #define MPC_U_TRIM {3.89667999999999992e+01, 3.89667999999999992e+01, 3.89667999999999992e+01, 3.89667999999999992e+01, 0.00000000000000000e+00, 0.00000000000000000e+00}
 
 /* ADMM settings (eqs 11-14, 33) */
-#define MPC_MAX_ITER 2000        /* iteration cap: bounds the worst-case run time */
+#define MPC_MAX_ITER 6000        /* iteration cap: bounds the worst-case run time */
+/* MAX_ITER from the robot file (solver.max_iter): host has no clock, so the cap stays
+ * generous enough that accuracy never depends on it (--target BOARD derives one in time).
+ */
 #define MPC_CHECK_INTERVAL 1     /* stopping test every this many iterations */
 #define MPC_SIGMA 1e-06
 #define MPC_ALPHA 1.6
@@ -58,6 +61,16 @@ typedef double mpc_float;
  * comes with the iteration's forward pass, its dual part (two adjoint passes) is formed only when
  * the primal part passes, at a rho step and at the cap.
  */
+
+/* Offset-free, delay-aware mpc_step ([estimator] of the robot file; gains computed offline) */
+#define MPC_ESTIMATOR 1
+#define MPC_ND 3              /* disturbance torques (roll, pitch, yaw), N m */
+#define MPC_DELAY 0           /* nominal measurement delay, steps */
+#define MPC_FEEDFORWARD 1     /* input targets from the reference's own torque */
+#define MPC_BLS_MAX_ITER 50    /* working-set changes of the input target's box least squares */
+/* observer: steady-state Kalman gain (DARE); noise angle 0.1 deg, rate 0.5 deg/s, */
+/* process 0.01 per state, disturbance walk 0.1 rad/s^2 x J; slowest error pole |z| = 0.904525 */
+/* d estimate clamped to +-330.6, 388.3, 6.327 N m (4x the rotors' authority) */
 
 #ifdef __cplusplus
 }

@@ -37,6 +37,13 @@ extern const mpc_float mpc_rho_u_inv[MPC_RHO_LEVELS * MPC_NU];  /* 1/rho of the 
 extern const mpc_float mpc_rho_x_inv[MPC_RHO_LEVELS * MPC_NX];  /* 1/rho of the state rows, per level */
 extern const mpc_float mpc_soft_step[MPC_RHO_LEVELS * MPC_NX];  /* prox step SOFT_WEIGHT/rho of the soft state rows, per level */
 extern const mpc_float mpc_safe_u[MPC_NU];  /* command returned on invalid input (absolute) */
+extern const mpc_float mpc_est_L_T[MPC_NX * (MPC_NX + MPC_ND)];  /* Kalman gain L' (current form, steady state from the DARE), row-major */
+extern const mpc_float mpc_Ed_T[MPC_ND * MPC_NX];  /* Ed' row-major: disturbance torque -> state (ZOH) */
+extern const mpc_float mpc_torque_ls_T[MPC_NX * MPC_ND];  /* (Ed'M Ed)^-1 Ed'M, transposed: torque a reference step needs */
+extern const mpc_float mpc_min_norm_T[MPC_ND * MPC_NU];  /* least N-norm rotor forces of a torque, transposed */
+extern const mpc_float mpc_bls_H[MPC_NU * MPC_NU];  /* T'(Ed'M Ed)T + reg: box least squares Hessian */
+extern const mpc_float mpc_bls_WT[MPC_ND * MPC_NU];  /* (Ed'M Ed) T: box least squares linear term */
+extern const mpc_float mpc_d_limit[MPC_ND];  /* box on the disturbance estimate, N m */
 
 #ifdef __cplusplus
 }

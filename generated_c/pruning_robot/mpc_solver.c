@@ -64,6 +64,15 @@ static struct {
     real q_norm;        /* ||q||_inf, part of the dual residual's scale */
     int warm;           /* 1 when x, y hold the previous solution */
     int level;          /* current rho level, 0 .. RHO_LEVELS-1 (kept across warm solves) */
+    /* offset-free QP (<prefix>_step): solved in v = u - u_target, see mpc_step */
+    real ut[N];         /* input targets u_target,k of this solve (deviation) */
+    real ut_prev[N];    /* those of the previous solve (to re-express the warm start) */
+    real ut_next[N];    /* set by mpc_step for the next solve (0 for a plain mpc_solve) */
+    real lo_u[N];       /* per-stage input bounds of v: u_min - u_target,k */
+    real hi_u[N];       /* u_max - u_target,k */
+    real aff[NXH];      /* affine term of the dynamics per stage: B u_target,k + Ed d */
+    real dist[MPC_ND];     /* disturbance estimate of the next solve (0 for a plain solve) */
+    int in_step;        /* 1 while mpc_step runs the solve */
 } ws;
 
 /* ---------------------------------------------------------------- small dense kernels */
@@ -179,7 +188,7 @@ static void model_step(real *restrict xn, const real *restrict xk, const real *r
     acc_mt_x(xn, mpc_B_T, uk, NU, NX);
 }
 
-/* Free response x_k = A^k x0 (Phi x0), the state-row bounds shifted by it, and
+/* Free response x_k = A^k x0 (Phi x0 plus the affine terms: x_k = A x_{k-1} + aff_k), the state-row bounds shifted by it, and
  * c_k = W_k (x_k - r_k) with W_k = 2M (k < H), 2L (k = H). */
 static void free_response(void)
 {
@@ -191,6 +200,9 @@ static void free_response(void)
         real *restrict ck = ws.c + k * NX;
         zero(fk, NX);
         acc_mt_x(fk, mpc_A_T, xf, NX, NX);
+        for (i = 0; i < NX; ++i) {
+            fk[i] += ws.aff[k * NX + i];
+        }
         for (i = 0; i < NX; ++i) {
             e[i] = fk[i] - ws.ref[k * NX + i];
             ws.lo_x[k * NX + i] = mpc_x_min[i] - fk[i];
@@ -296,6 +308,12 @@ static real objective(const real *restrict U)
     int k;
     for (k = 0; k < H; ++k) {
         model_step(ws.gxt + k * NX, xk, U + k * NU);
+        {
+            int i;
+            for (i = 0; i < NX; ++i) {
+                ws.gxt[k * NX + i] += ws.aff[k * NX + i];
+            }
+        }
         xk = ws.gxt + k * NX;
     }
     return objective_of(U, ws.gxt);
@@ -366,6 +384,11 @@ static void shift_warm_start(void)
     for (i = NXH - NX; i < NXH; ++i) {
         ws.y_x[i] = (real)0;
     }
+    /* the primal is in v = u - u_target: shifted in u, re-expressed against the new targets */
+    for (i = 0; i < N; ++i) {
+        const int from = i < N - NU ? i + NU : i;
+        ws.x[i] += ws.ut_prev[from] - ws.ut[i];
+    }
 }
 
 /* The exact unconstrained optimum U = -P^-1 q; accepted when it satisfies every bound, since
@@ -377,7 +400,7 @@ static int try_unconstrained(void)
     for (k = 0; k < H; ++k) {
         for (i = 0; i < NU; ++i) {
             const real v = ws.xt[k * NU + i];
-            if (!(v >= mpc_u_min[i] && v <= mpc_u_max[i])) {
+            if (!(v >= ws.lo_u[k * NU + i] && v <= ws.hi_u[k * NU + i])) {
                 return 0;
             }
         }
@@ -490,7 +513,7 @@ static void admm_iteration(real *prim_out, real *prim_scale_out)
         for (i = 0; i < NU; ++i) {
             const int j = k * NU + i;
             const real v = a * ut[i] + b * ws.z_u[j];
-            const real z = clampr(v + ws.y_u[j] * rho_u_inv[i], mpc_u_min[i], mpc_u_max[i]);
+            const real z = clampr(v + ws.y_u[j] * rho_u_inv[i], ws.lo_u[k * NU + i], ws.hi_u[k * NU + i]);
             const real x = a * ut[i] + b * ws.x[j];
             ws.x[j] = x;
             ws.y_u[j] += rho_u[i] * (v - z);
@@ -513,6 +536,29 @@ static void admm_iteration(real *prim_out, real *prim_scale_out)
     }
     *prim_out = prim;
     *prim_scale_out = scale;
+}
+
+/* The targets of this solve: mpc_step's, or none (u_target = 0, d = 0) for a plain solve. */
+static void adopt_targets(void)
+{
+    int k, i;
+    if (!ws.in_step) {
+        zero(ws.ut_next, N);
+        zero(ws.dist, MPC_ND);
+    }
+    for (i = 0; i < N; ++i) {
+        ws.ut_prev[i] = ws.ut[i];
+        ws.ut[i] = ws.ut_next[i];
+    }
+    for (k = 0; k < H; ++k) {
+        for (i = 0; i < NU; ++i) {
+            ws.lo_u[k * NU + i] = mpc_u_min[i] - ws.ut[k * NU + i];
+            ws.hi_u[k * NU + i] = mpc_u_max[i] - ws.ut[k * NU + i];
+        }
+        zero(ws.aff + k * NX, NX);
+        acc_mt_x(ws.aff + k * NX, mpc_B_T, ws.ut + k * NU, NU, NX);
+        acc_mt_x(ws.aff + k * NX, mpc_Ed_T, ws.dist, MPC_ND, NX);
+    }
 }
 
 /* ------------------------------------------------------------------ public API */
@@ -595,6 +641,7 @@ int mpc_solve_trace(const mpc_float x0[NX], const mpc_float ref[NXH],
             ws.ref[k * NX + i] = ref[k * NX + i] - mpc_x_trim[i];
         }
     }
+    adopt_targets();
     free_response();
     if (ws.warm) {
         shift_warm_start();
@@ -615,7 +662,7 @@ int mpc_solve_trace(const mpc_float x0[NX], const mpc_float ref[NXH],
         gamma_times(ws.x, ws.gx);
         for (k = 0; k < H; ++k) {
             for (i = 0; i < NU; ++i) {
-                ws.z_u[k * NU + i] = clampr(ws.x[k * NU + i], mpc_u_min[i], mpc_u_max[i]);
+                ws.z_u[k * NU + i] = clampr(ws.x[k * NU + i], ws.lo_u[k * NU + i], ws.hi_u[k * NU + i]);
             }
         }
         for (i = 0; i < NXH; ++i) {
@@ -627,7 +674,7 @@ int mpc_solve_trace(const mpc_float x0[NX], const mpc_float ref[NXH],
             if (cost_trace && it <= cost_trace_len) {
                 for (k = 0; k < H; ++k) {
                     for (i = 0; i < NU; ++i) {
-                        ws.xt[k * NU + i] = clampr(ws.x[k * NU + i], mpc_u_min[i], mpc_u_max[i]);
+                        ws.xt[k * NU + i] = clampr(ws.x[k * NU + i], ws.lo_u[k * NU + i], ws.hi_u[k * NU + i]);
                     }
                 }
                 cost_trace[it - 1] = objective(ws.xt);
@@ -668,7 +715,7 @@ int mpc_solve_trace(const mpc_float x0[NX], const mpc_float ref[NXH],
     } else {
         for (k = 0; k < H; ++k) {
             for (i = 0; i < NU; ++i) {
-                ws.xt[k * NU + i] = clampr(ws.x[k * NU + i], mpc_u_min[i], mpc_u_max[i]);
+                ws.xt[k * NU + i] = clampr(ws.x[k * NU + i], ws.lo_u[k * NU + i], ws.hi_u[k * NU + i]);
             }
         }
         cost = objective(ws.xt);
@@ -679,7 +726,7 @@ int mpc_solve_trace(const mpc_float x0[NX], const mpc_float ref[NXH],
     }
     for (k = 0; k < H; ++k) {
         for (i = 0; i < NU; ++i) {
-            ws.u_out[k * NU + i] = clampr(ws.xt[k * NU + i] + mpc_u_trim[i], mpc_u_lo_abs[i], mpc_u_hi_abs[i]);
+            ws.u_out[k * NU + i] = clampr(ws.xt[k * NU + i] + ws.ut[k * NU + i] + mpc_u_trim[i], mpc_u_lo_abs[i], mpc_u_hi_abs[i]);
         }
     }
     return finish(status, iterations, prim, dual, cost, u, info);
@@ -689,4 +736,332 @@ int mpc_solve(const mpc_float x0[NX], const mpc_float ref[NXH],
               mpc_float u[NU], mpc_info *info)
 {
     return mpc_solve_trace(x0, ref, u, info, ((mpc_float *)0), 0);
+}
+
+/* ============================================ the whole controller: mpc_step (issue 11)
+ * Offset-free, delay-aware MPC; its numpy twin is codegen/offset_step.py (StepTwin).
+ *
+ * Disturbance model: x+ = A x + B u + Ed d, d+ = d (a constant torque on each axis, N m;
+ * B = Ed T).  Observer: steady-state Kalman filter in current form, gain mpc_est_L computed
+ * offline (DARE), driven by the command actually applied, d clamped to +-mpc_d_limit.
+ * Delay: the measurement is MPC_DELAY step(s) old; the estimate of its time is predicted
+ * forward with the commands already sent (a static buffer).  Targets: the rotor forces that
+ * give the torque the reference needs minus d (least N-norm inside the box, else the closest
+ * achievable torque within it).  QP in v = u - u_target: the free response carries
+ * B u_target,k + Ed d, the input bounds are per stage, the factorisations are unchanged.
+ */
+
+#define ND MPC_ND
+#define NZ (NX + ND)
+#define DELAY_SLOTS (MPC_DELAY > 0 ? MPC_DELAY : 1)
+
+static struct {
+    real z_prior[NZ];   /* a-priori estimate [x; d] of the time the next measurement is taken */
+    real z_post[NZ];    /* corrected estimate of the current measurement's time */
+    real sent[DELAY_SLOTS * NU];   /* commands of the last DELAY steps (deviation), oldest first */
+    int started;        /* 0 until the first valid measurement */
+} est;
+
+void mpc_estimator_reset(void)
+{
+    zero(est.z_prior, NZ);
+    zero(est.z_post, NZ);
+    zero(est.sent, DELAY_SLOTS * NU);
+    est.started = 0;
+}
+
+void mpc_disturbance(mpc_float d[MPC_ND])
+{
+    int i;
+    if (!d) {
+        return;
+    }
+    for (i = 0; i < ND; ++i) {
+        d[i] = est.z_prior[NX + i];
+    }
+}
+
+void mpc_last_qp(mpc_float x0[MPC_NX], mpc_float u_target[MPC_N], mpc_float d[MPC_ND])
+{
+    int i;
+    for (i = 0; x0 && i < NX; ++i) {
+        x0[i] = ws.x0[i];
+    }
+    for (i = 0; u_target && i < N; ++i) {
+        u_target[i] = ws.ut[i];
+    }
+    for (i = 0; d && i < ND; ++i) {
+        d[i] = ws.dist[i];
+    }
+}
+
+/* Solve the small box-constrained least squares min 1/2 u'Hu + g'u, lo <= u <= hi
+ * (H = mpc_bls_H, positive definite) by a primal active-set method: at most
+ * MPC_BLS_MAX_ITER working-set changes, always a point inside the box. */
+static void box_least_squares(const real g[NU], real u[NU])
+{
+    const real *restrict Hm = mpc_bls_H;
+    int fixed[NU];
+    real target[NU], step[NU], grad[NU], M[NU * NU], rhs[NU];
+    int it, i, j, r;
+    for (i = 0; i < NU; ++i) {
+        u[i] = clampr((real)0, mpc_u_min[i], mpc_u_max[i]);
+        fixed[i] = 0;
+    }
+    for (it = 0; it < MPC_BLS_MAX_ITER; ++it) {
+        int idx[NU], nf = 0, block = -1;
+        real alpha = (real)1;
+        for (i = 0; i < NU; ++i) {
+            target[i] = u[i];
+            if (!fixed[i]) {
+                idx[nf++] = i;
+            }
+        }
+        /* free part: H_ff t = -(g_f + H_fx u_x), by an LDL' factorisation (H_ff is positive
+         * definite; no square root, so no libm) */
+        for (r = 0; r < nf; ++r) {
+            real acc = g[idx[r]];
+            for (j = 0; j < NU; ++j) {
+                if (fixed[j]) {
+                    acc += Hm[idx[r] * NU + j] * u[j];
+                }
+            }
+            rhs[r] = -acc;
+            for (j = 0; j < nf; ++j) {
+                M[r * NU + j] = Hm[idx[r] * NU + idx[j]];
+            }
+        }
+        for (j = 0; j < nf; ++j) {
+            real dj = M[j * NU + j];
+            for (r = 0; r < j; ++r) {
+                dj -= M[j * NU + r] * M[j * NU + r] * M[r * NU + r];
+            }
+            if (!(dj > (real)0)) {
+                return;         /* not positive definite in this precision: keep the feasible u */
+            }
+            M[j * NU + j] = dj;
+            for (i = j + 1; i < nf; ++i) {
+                real acc = M[i * NU + j];
+                for (r = 0; r < j; ++r) {
+                    acc -= M[i * NU + r] * M[j * NU + r] * M[r * NU + r];
+                }
+                M[i * NU + j] = acc / dj;
+            }
+        }
+        for (i = 0; i < nf; ++i) {          /* L w = rhs */
+            real acc = rhs[i];
+            for (r = 0; r < i; ++r) {
+                acc -= M[i * NU + r] * rhs[r];
+            }
+            rhs[i] = acc;
+        }
+        for (i = nf - 1; i >= 0; --i) {     /* L' t = D^-1 w */
+            real acc = rhs[i] / M[i * NU + i];
+            for (r = i + 1; r < nf; ++r) {
+                acc -= M[r * NU + i] * rhs[r];
+            }
+            rhs[i] = acc;
+            target[idx[i]] = acc;
+        }
+        /* the longest feasible step towards the working set's optimum */
+        for (i = 0; i < NU; ++i) {
+            step[i] = target[i] - u[i];
+        }
+        for (r = 0; r < nf; ++r) {
+            real a;
+            i = idx[r];
+            if (step[i] > (real)0 && u[i] + step[i] > mpc_u_max[i]) {
+                a = (mpc_u_max[i] - u[i]) / step[i];
+            } else if (step[i] < (real)0 && u[i] + step[i] < mpc_u_min[i]) {
+                a = (mpc_u_min[i] - u[i]) / step[i];
+            } else {
+                continue;
+            }
+            if (a < alpha) {
+                alpha = a;
+                block = i;
+            }
+        }
+        for (i = 0; i < NU; ++i) {
+            u[i] = clampr(u[i] + alpha * step[i], mpc_u_min[i], mpc_u_max[i]);
+        }
+        if (block >= 0) {
+            fixed[block] = 1;
+            continue;
+        }
+        /* optimal on the working set: release the bound with the most negative multiplier */
+        {
+            real gmax = (real)0, worst = (real)0;
+            int leave = -1;
+            for (i = 0; i < NU; ++i) {
+                grad[i] = g[i];
+            }
+            acc_mt_x(grad, Hm, u, NU, NU);
+            for (i = 0; i < NU; ++i) {
+                gmax = maxr(gmax, absr(grad[i]));
+            }
+            for (i = 0; i < NU; ++i) {
+                if (fixed[i]) {
+                    const real w = u[i] <= mpc_u_min[i] ? grad[i] : -grad[i];
+                    if (leave < 0 || w < worst) {
+                        worst = w;
+                        leave = i;
+                    }
+                }
+            }
+            if (leave < 0 || worst >= (real)-1e-12 * ((real)1 + gmax)) {
+                return;
+            }
+            fixed[leave] = 0;
+        }
+    }
+}
+
+/* Rotor force deviation for the torque tau: least N-norm when inside the box, else the
+ * closest achievable torque (metric Ed'M Ed) within it. */
+static void input_target(const real tau[ND], real u[NU])
+{
+    real g[NU];
+    int i, inside = 1;
+    zero(u, NU);
+    acc_mt_x(u, mpc_min_norm_T, tau, ND, NU);
+    for (i = 0; i < NU; ++i) {
+        inside = inside && u[i] >= mpc_u_min[i] && u[i] <= mpc_u_max[i];
+    }
+    if (inside) {
+        return;
+    }
+    zero(g, NU);
+    sub_mt_x(g, mpc_bls_WT, tau, ND, NU);
+    box_least_squares(g, u);
+}
+
+/* Record the command sent now (deviation) and advance the estimate by one step with the
+ * command applied at the measurement's time. */
+static void commit(const real u_dev[NU])
+{
+    const real *applied = MPC_DELAY > 0 ? est.sent : u_dev;
+    real xn[NX];
+    int i;
+    model_step(xn, est.z_post, applied);
+    acc_mt_x(xn, mpc_Ed_T, est.z_post + NX, ND, NX);
+    for (i = 0; i < NX; ++i) {
+        est.z_prior[i] = xn[i];
+    }
+    for (i = 0; i < ND; ++i) {
+        est.z_prior[NX + i] = est.z_post[NX + i];
+    }
+    for (i = 0; i + NU < MPC_DELAY * NU; ++i) {
+        est.sent[i] = est.sent[i + NU];
+    }
+    for (i = 0; MPC_DELAY > 0 && i < NU; ++i) {
+        est.sent[(MPC_DELAY - 1) * NU + i] = u_dev[i];
+    }
+}
+
+static void commit_output(void)
+{
+    real u_dev[NU];
+    int i;
+    for (i = 0; i < NU; ++i) {
+        u_dev[i] = ws.u_out[i] - mpc_u_trim[i];
+    }
+    commit(u_dev);
+}
+
+int mpc_step_trace(const mpc_float y[MPC_NX], const mpc_float ref[MPC_NXH],
+                   mpc_float u[MPC_NU], mpc_info *info,
+                   mpc_float *cost_trace, int cost_trace_len)
+{
+    const real limit = (real)MPC_INPUT_LIMIT;
+    real innov[NX], x[NX], xn[NX], tau[ND], x_abs[NX];
+    int k, i, status, valid = y && ref;
+    for (i = 0; valid && i < NX; ++i) {
+        valid = y[i] >= -limit && y[i] <= limit;
+    }
+    for (i = 0; valid && i < NXH; ++i) {
+        valid = ref[i] >= -limit && ref[i] <= limit;
+    }
+    if (!valid || !u) {
+        /* no measurement: the safe command, and the estimate is only predicted (with it) */
+        status = safe_command(MPC_INVALID_INPUT, 0, u, info);
+        if (est.started) {
+            for (i = 0; i < NZ; ++i) {
+                est.z_post[i] = est.z_prior[i];
+            }
+            commit_output();
+        }
+        return status;
+    }
+
+    /* estimator update at the measurement's time */
+    if (!est.started) {
+        for (i = 0; i < NX; ++i) {
+            est.z_prior[i] = y[i] - mpc_x_trim[i];
+        }
+        zero(est.z_prior + NX, ND);
+        est.started = 1;
+    }
+    for (i = 0; i < NX; ++i) {
+        innov[i] = (y[i] - mpc_x_trim[i]) - est.z_prior[i];
+    }
+    for (i = 0; i < NZ; ++i) {
+        est.z_post[i] = est.z_prior[i];
+    }
+    acc_mt_x(est.z_post, mpc_est_L_T, innov, NX, NZ);
+    for (i = 0; i < ND; ++i) {
+        est.z_post[NX + i] = clampr(est.z_post[NX + i], -mpc_d_limit[i], mpc_d_limit[i]);
+    }
+
+    /* delay compensation: predict over the delay with the commands already sent */
+    for (i = 0; i < NX; ++i) {
+        x[i] = est.z_post[i];
+    }
+    for (k = 0; k < MPC_DELAY; ++k) {
+        model_step(xn, x, est.sent + k * NU);
+        acc_mt_x(xn, mpc_Ed_T, est.z_post + NX, ND, NX);
+        for (i = 0; i < NX; ++i) {
+            x[i] = xn[i];
+        }
+    }
+
+    /* input targets */
+    for (i = 0; i < ND; ++i) {
+        ws.dist[i] = est.z_post[NX + i];
+    }
+    for (k = H - 1; k >= 0; --k) {
+        /* tau_k = torque_ls (r_{k+1} - A r_k) - d, deviations; tau_0 repeats tau_1 */
+        const int kk = k > 0 ? k : (H > 1 ? 1 : 0);
+        real e[NX], ar[NX], rp[NX];
+        for (i = 0; i < NX; ++i) {
+            rp[i] = kk > 0 ? ref[(kk - 1) * NX + i] - mpc_x_trim[i] : (real)0;
+        }
+        zero(ar, NX);
+        acc_mt_x(ar, mpc_A_T, rp, NX, NX);
+        for (i = 0; i < NX; ++i) {
+            e[i] = kk > 0 ? (ref[kk * NX + i] - mpc_x_trim[i]) - ar[i] : (real)0;
+        }
+        zero(tau, ND);
+        acc_mt_x(tau, mpc_torque_ls_T, e, NX, ND);
+        for (i = 0; i < ND; ++i) {
+            tau[i] -= ws.dist[i];
+        }
+        input_target(tau, ws.ut_next + k * NU);
+    }
+
+    /* the QP from the predicted state */
+    for (i = 0; i < NX; ++i) {
+        x_abs[i] = x[i] + mpc_x_trim[i];
+    }
+    ws.in_step = 1;
+    status = mpc_solve_trace(x_abs, ref, u, info, cost_trace, cost_trace_len);
+    ws.in_step = 0;
+    commit_output();
+    return status;
+}
+
+int mpc_step(const mpc_float y[MPC_NX], const mpc_float ref[MPC_NXH],
+             mpc_float u[MPC_NU], mpc_info *info)
+{
+    return mpc_step_trace(y, ref, u, info, ((mpc_float *)0), 0);
 }

@@ -52,6 +52,31 @@ const mpc_float *mpc_input_sequence(void);
 /* Clear the warm start: the next solve starts cold. */
 void mpc_reset(void);
 
+/* The whole controller (issue 11): from the measurement y[NX] (absolute, taken MPC_DELAY
+ * step(s) ago) and the reference r_1..r_H, update the disturbance observer, predict the state over
+ * the delay with the commands already sent, form the input targets and solve the offset-free QP;
+ * writes the command u[NU] (absolute) and returns the solve's status, with the guarantees of
+ * mpc_solve.  A NULL, NaN, Inf or out-of-range y or ref is MPC_INVALID_INPUT: the safe
+ * command, and the estimate is only predicted with it (no correction).  Call once per sample. */
+int mpc_step(const mpc_float y[MPC_NX], const mpc_float ref[MPC_NXH],
+             mpc_float u[MPC_NU], mpc_info *info);
+
+/* As mpc_step, with the QP's cost trace as in mpc_solve_trace. */
+int mpc_step_trace(const mpc_float y[MPC_NX], const mpc_float ref[MPC_NXH],
+                   mpc_float u[MPC_NU], mpc_info *info,
+                   mpc_float *cost_trace, int cost_trace_len);
+
+/* Forget the estimate and the buffer of sent commands (the next mpc_step starts from its y). */
+void mpc_estimator_reset(void);
+
+/* The current disturbance estimate d[ND]: torque about roll, pitch, yaw (body axes), N m. */
+void mpc_disturbance(mpc_float d[MPC_ND]);
+
+/* The QP of the last solve, in deviations from the trim: its initial state x0[NX] (the
+ * delay-compensated estimate), the input targets u_target[N] and the disturbance d[ND] of its
+ * free response (all zero after a plain mpc_solve).  Any pointer may be NULL. */
+void mpc_last_qp(mpc_float x0[MPC_NX], mpc_float u_target[MPC_N], mpc_float d[MPC_ND]);
+
 #ifdef __cplusplus
 }
 #endif
