@@ -91,10 +91,12 @@ def test_recovery_time_recomputed_from_the_two_runs(reported):
     t = data["pulse/t"]
     dev = np.rad2deg(np.abs(data["pulse/x"][:, :3] - data["pulse_undisturbed/x"][:, :3])).max(axis=1)
     assert dev[t < 3.0 - 1e-9].max() == 0.0          # identical flights until the pulse starts
-    assert dev.max() > spec.RECOVERY_TOLERANCE_DEG   # the pulse did push the robot out
+    # the pulse did push the robot (with the offset-free controller it may stay within the
+    # recovery tolerance: then it has recovered when the pulse ends)
+    assert dev.max() > 0.05
     after = np.nonzero(t >= 3.25 - 1e-9)[0]
     bad = after[dev[after] > spec.RECOVERY_TOLERANCE_DEG]
-    expected = t[bad[-1] + 1] - 3.25
+    expected = (t[bad[-1] + 1] if bad.size else t[after[0]]) - 3.25
     rec = doc["scenarios"]["pulse"]
     assert rec["recovery_time_s"] == pytest.approx(expected, abs=1e-12)
     assert rec["recovery"]["max_deviation_deg"] == pytest.approx(dev.max(), rel=1e-12)
