@@ -154,7 +154,9 @@ def test_pil_flies_a_host_float_folder_on_the_m4f(generated_float, tmp_path, cap
     real = codegen.render.generate
 
     def only_the_twin(config, out_dir, options=codegen.render.GenerateOptions()):
-        assert options.float_type == "double" and options.target == "host"     # the flown folder is not regenerated
+        # the flown folder is not regenerated: only the float64 twin and the PIL's iteration-cap
+        # build (the same data with tolerances 0, checked by its hash) are generated
+        assert (options.float_type == "double" and options.target == "host") or config.solver.eps_abs < 1e-200
         return real(config, out_dir, options)
 
     monkeypatch.setattr(codegen.render, "generate", only_the_twin)

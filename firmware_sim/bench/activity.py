@@ -72,9 +72,9 @@ def measure(config, horizon: int, scenario_name: str, steps: int | None = None) 
     activity; returns (Activity, Sequence).  ``steps`` defaults to the scenario's whole flight."""
     from firmware_sim.solver import obtain  # noqa: PLC0415
 
-    from .sequence import check_scenario, exact_solutions, fly, settings_of  # noqa: PLC0415
+    from .sequence import check_scenario, exact_solutions, fly, plain_qp_config, settings_of  # noqa: PLC0415
     scen = check_scenario(scenario_name)
-    cfg = config.replace("mpc", horizon=horizon)
+    cfg = plain_qp_config(config, horizon)
     steps = steps or int(round(scen.seconds / cfg.mpc.ts))
     with obtain(cfg, "double", tag="bench") as loaded:
         seq = fly(loaded.solver, loaded.problem, cfg.robot, scenario_name, steps, {"f64": loaded.folder},

@@ -104,13 +104,24 @@ def fly(solver, prob, robot, scenario_name: str, steps: int, folders: dict, sett
                     folders=folders, description=scen.description)
 
 
+def plain_qp_config(config, horizon: int):
+    """The robot file at ``horizon`` with the offset-free estimator off: the benchmark flies and
+    compares the plain QP (eqs 15-25), the one every peer solver solves identically (issue 11: with
+    the estimator and feedforward off the QP is exactly the plain one)."""
+    cfg = config.replace("mpc", horizon=horizon)
+    est = getattr(cfg, "estimator", None)
+    if est is not None and (est.enabled or est.feedforward):
+        cfg = cfg.replace("estimator", enabled=False, feedforward=False)
+    return cfg
+
+
 def record_sequence(config, horizon: int, scenario_name: str, steps: int, need_f32: bool, opened: list) -> Sequence:
     """Obtain this horizon's generated solvers through firmware_sim.solver (float64, float32 when
     ``need_f32``, and the cap build of each) and fly the loop with the float64 one.  Every
     LoadedSolver is appended to ``opened``; the caller closes them."""
     from firmware_sim.solver import obtain  # noqa: PLC0415
     check_scenario(scenario_name)
-    cfg = config.replace("mpc", horizon=horizon)
+    cfg = plain_qp_config(config, horizon)
     folders, flyer = {}, None
     for kind, ft in (("f64", "double"), ("f32", "float")) if need_f32 else (("f64", "double"),):
         normal = obtain(cfg, ft, tag="bench")
