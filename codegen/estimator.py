@@ -235,58 +235,81 @@ def offset_free_vectors(qp: CondensedQP, x0: np.ndarray, ref: np.ndarray, u_targ
     return q, l, u
 
 
-class OffsetFreeTwin:
-    """The online part of ``<prefix>_step`` in numpy: estimator update, delay compensation,
-    targets, then the QP through ``solve_qp(x0_dev, ref_dev, u_target, d_free) -> U (H×nu)``.
-    Works in deviations from the trim; ``step`` takes and returns absolute values."""
+class Estimator:
+    """The observer and delay buffer of ``<prefix>_step`` (shared by both numpy twins): the
+    estimate ẑ of [x; d] at the time the measurement was taken, and the commands of the last
+    ``delay`` steps, oldest first.  Deviations from the trim."""
 
-    def __init__(self, data: OffsetFreeData, qp: CondensedQP, solve_qp):
-        self.data, self.qp, self.solve_qp = data, qp, solve_qp
+    def __init__(self, data: OffsetFreeData, nu: int):
+        self.data, self.nu = data, nu
         self.reset()
 
     def reset(self) -> None:
-        nx, nd, nu = self.data.nx, self.data.nd, self.data.B.shape[1]
-        self.z_prior = np.zeros(nx + nd)          # ẑ⁻ of the time the next measurement was taken
+        nz = self.data.nx + self.data.nd
+        self.z_prior, self.z_post = np.zeros(nz), np.zeros(nz)
+        self.sent = np.zeros((self.data.delay, self.nu))
         self.started = False
-        self.sent = np.zeros((self.data.delay, nu))   # commands of the last `delay` steps, oldest first
-        self.last_u = np.zeros(nu)                # command applied at the measurement's time
 
     @property
     def disturbance(self) -> np.ndarray:
         return self.z_prior[self.data.nx:].copy()
 
-    def estimate(self, y_dev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(x̂ now, d̂): correct the estimate of the measurement's time, predict it over the delay."""
-        d = self.data
-        nx = d.nx
+    def correct(self, y_dev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(x̂ now, d̂): correct the estimate of the measurement's time, predict it over the delay
+        with the commands already sent."""
+        o, nx = self.data, self.data.nx
         if not self.started:
-            self.z_prior = np.concatenate([y_dev, np.zeros(d.nd)])
+            self.z_prior = np.concatenate([y_dev, np.zeros(o.nd)])
             self.started = True
-        z = self.z_prior + d.L @ (y_dev - self.z_prior[:nx])
-        z[nx:] = np.clip(z[nx:], -d.d_limit, d.d_limit)
+        z = self.z_prior + o.L @ (y_dev - self.z_prior[:nx])
+        z[nx:] = np.clip(z[nx:], -o.d_limit, o.d_limit)
         self.z_post = z
+        d = z[nx:].copy()
         x = z[:nx].copy()
-        for u in self.sent:                       # over the delay, with the commands already sent
-            x = d.A @ x + d.B @ u + d.Ed @ z[nx:]
-        return x, z[nx:].copy()
+        for s in self.sent:
+            x = o.A @ x + o.B @ s + o.Ed @ d
+        return x, d
+
+    def skip_correction(self) -> None:
+        """An invalid measurement: the estimate is only predicted (``commit`` follows)."""
+        if self.started:
+            self.z_post = self.z_prior.copy()
 
     def commit(self, u_dev: np.ndarray) -> None:
-        """Record the command sent now; advance the estimate of the measurement's time by one step."""
-        d = self.data
-        applied_then = self.sent[0] if d.delay else u_dev
-        self.z_prior = d.Aa @ self.z_post + d.Ba @ applied_then
-        if d.delay:
+        """Record the command sent now; advance the estimate of the measurement's time one step."""
+        o, nx = self.data, self.data.nx
+        applied = self.sent[0] if o.delay else u_dev
+        d = self.z_post[nx:]
+        self.z_prior = np.concatenate([o.A @ self.z_post[:nx] + o.B @ applied + o.Ed @ d, d])
+        if o.delay:
             self.sent = np.vstack([self.sent[1:], u_dev])
+
+
+class OffsetFreeTwin:
+    """The online part of ``<prefix>_step`` with any QP solver: estimator update, delay
+    compensation, targets, then ``solve_qp(x0_dev, ref_dev, u_target, d_free) -> U (H×nu)``.
+    Takes and returns absolute values (the C's own twin is codegen.offset_step.StepTwin)."""
+
+    def __init__(self, data: OffsetFreeData, qp: CondensedQP, solve_qp):
+        self.data, self.qp, self.solve_qp = data, qp, solve_qp
+        self.estimator = Estimator(data, qp.prob.nu)
+
+    def reset(self) -> None:
+        self.estimator.reset()
+
+    @property
+    def disturbance(self) -> np.ndarray:
+        return self.estimator.disturbance
 
     def step(self, y_abs: np.ndarray, ref_abs: np.ndarray) -> np.ndarray:
         prob = self.qp.prob
-        x_hat, d_hat = self.estimate(np.asarray(y_abs, dtype=float) - prob.x_trim)
+        x_hat, d_hat = self.estimator.correct(np.asarray(y_abs, dtype=float) - prob.x_trim)
         ref_dev = np.asarray(ref_abs, dtype=float).reshape(prob.horizon, prob.nx) - prob.x_trim
         u_target = input_targets(self.data, ref_dev, d_hat)
         d_free = disturbance_free_response(self.qp, self.data.Ed, d_hat)
         U = self.solve_qp(x_hat, ref_dev, u_target, d_free)
         u = np.clip(U[0], prob.u_min, prob.u_max)
-        self.commit(u)
+        self.estimator.commit(u)
         return u + prob.u_trim
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from .admm import INVALID_INPUT, AdmmData, AdmmReference, SolveResult
-from .estimator import EstimatorSettings, OffsetFreeData, input_targets, robot_offset_free_data
+from .estimator import Estimator, EstimatorSettings, OffsetFreeData, input_targets, robot_offset_free_data
 
 BLS_REG = 1e-9          # estimator.input_target's regularisation (the C's bls_H carries it)
 
@@ -85,30 +85,19 @@ class StepTwin:
         self.solver = AdmmReference(admm)
         self.last_x0 = np.zeros(self.prob.nx)
         self.last_dist = np.zeros(off.nd)
-        self.estimator_reset()
+        self.estimator = Estimator(off, self.prob.nu)
 
     def estimator_reset(self) -> None:
-        nz = self.off.nx + self.off.nd
-        self.z_prior, self.z_post = np.zeros(nz), np.zeros(nz)
-        self.sent = np.zeros((self.off.delay, self.prob.nu))
-        self.started = False
+        self.estimator.reset()
 
     @property
     def disturbance(self) -> np.ndarray:
-        return self.z_prior[self.off.nx:].copy()
+        return self.estimator.disturbance
 
     @property
     def last_qp(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(x0, u_target (H×nu), d) of the last solve, deviations (as ``<prefix>_last_qp``)."""
         return self.last_x0.copy(), self.solver.ut.copy(), self.last_dist.copy()
-
-    def _commit(self, u_dev: np.ndarray) -> None:
-        o, nx = self.off, self.off.nx
-        applied = self.sent[0] if o.delay else u_dev
-        d = self.z_post[nx:]
-        self.z_prior = np.concatenate([o.A @ self.z_post[:nx] + o.B @ applied + o.Ed @ d, d])
-        if o.delay:
-            self.sent = np.vstack([self.sent[1:], u_dev])
 
     def step(self, y_abs, ref_abs) -> SolveResult:
         o, p, nx = self.off, self.prob, self.off.nx
@@ -119,26 +108,16 @@ class StepTwin:
         valid = bool(np.all(np.abs(y) <= limit) and np.all(np.abs(ref) <= limit))   # False for NaN
         if not valid:
             safe = self.admm.safe_u
-            if self.started:
-                self.z_post = self.z_prior.copy()
-                self._commit(safe - p.u_trim)
+            if self.estimator.started:
+                self.estimator.skip_correction()
+                self.estimator.commit(safe - p.u_trim)
             return SolveResult(u=safe.copy(), U=np.tile(safe, (H, 1)), status=INVALID_INPUT, iterations=0,
                                prim_res=0.0, dual_res=0.0, objective=0.0)
-        yd = y - p.x_trim
-        if not self.started:
-            self.z_prior = np.concatenate([yd, np.zeros(o.nd)])
-            self.started = True
-        z = self.z_prior + o.L @ (yd - self.z_prior[:nx])
-        z[nx:] = np.clip(z[nx:], -o.d_limit, o.d_limit)
-        self.z_post = z
-        d = z[nx:].copy()
-        x = z[:nx].copy()
-        for s in self.sent:
-            x = o.A @ x + o.B @ s + o.Ed @ d
+        x, d = self.estimator.correct(y - p.x_trim)
         ut = input_targets(o, ref - p.x_trim, d)
         aff = ut @ p.B.T + o.Ed @ d
         res = self.solver.solve(x + p.x_trim, ref, offset=(ut, aff))
         if res.status != INVALID_INPUT:
             self.last_x0, self.last_dist = (x + p.x_trim) - p.x_trim, d
-        self._commit(res.u - p.u_trim)
+        self.estimator.commit(res.u - p.u_trim)
         return res
