@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .condense import MpcProblem
+from .polish import PolishSettings, polish
 
 # Status codes, shared with the generated C (mpc_solver.h).
 SOLVED = 0
@@ -63,6 +64,12 @@ class AdmmSettings:
     unconstrained_shortcut: bool = True
     rho_levels: int = 5               # ladder of factored ρ: base × 10^(i − levels//2)
     adapt_interval: int = 25          # ρ adaptation (OSQP's rule, nearest ladder level) every … iterations
+    polish: PolishSettings | None = None  # checked exact solve on the guessed active set (codegen.polish);
+    #                                   with it, `solved` means that check passed (None: eq 33 ends the solve)
+
+    def __post_init__(self):
+        if isinstance(self.polish, dict):          # read back from a context / problem file
+            object.__setattr__(self, "polish", PolishSettings(**self.polish))
 
 
 def adapt_level(level: int, levels: int, prim: float, prim_scale: float, dual: float, dual_scale: float) -> int:
@@ -273,6 +280,7 @@ class AdmmReference:
         self.level = self.data.settings.rho_levels // 2
         self.warm = False
         self.dual_evaluations = 0       # dual residuals formed since the reset (cost accounting)
+        self.polish_attempts = 0        # checked exact solves tried since the reset
 
     # -- one home per equation ------------------------------------------------------------
     def _prox_state(self, v: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -381,13 +389,26 @@ class AdmmReference:
                 status, accepted = SOLVED, True     # exact: no stopping test, residuals reported 0
         if not accepted:
             q = gamma_transpose(A, B, c)
+            q_norm = float(np.abs(q).max())
             x = self.x
             Gx = gamma_times(A, B, x)
             z_u = np.clip(x, lo_u, hi_u)
             z_x = np.clip(Gx, lo_x, hi_x)
             y_u, y_x = self.y_u, self.y_x
             a = s.alpha
-            for it in range(1, s.max_iter + 1):
+            lo_uH, hi_uH = np.broadcast_to(lo_u, (H, p.nu)), np.broadcast_to(hi_u, (H, p.nu))
+
+            def try_polish():
+                return polish(A, B, W, d.input2, c, lo_uH, hi_uH, lo_x, hi_x, s.soft_weight,
+                              z_u, z_x, y_u, y_x, s.polish, q_norm)
+            pol = None
+            next_polish = 0
+            if s.polish is not None and self.warm:
+                self.polish_attempts += 1
+                pol = try_polish()          # the warm start's active set, before any iteration
+                if pol.ok:
+                    status = SOLVED
+            for it in range(1, s.max_iter + 1 if status != SOLVED else 1):
                 rho_u, rho_x = d.rho_u[self.level], d.rho_x[self.level]
                 g = s.sigma * x + rho_u * z_u - y_u
                 h = rho_x * z_x - y_x - c
@@ -414,10 +435,26 @@ class AdmmReference:
                         dual, dscale = self._dual_residual(x, Gx, y_u, y_x, q)
                         self.dual_evaluations += 1
                         if prim_ok and dual <= s.eps_abs + s.eps_rel * dscale:
-                            status = SOLVED
-                            break
+                            if s.polish is None:
+                                status = SOLVED
+                                break
+                            if it >= next_polish:
+                                self.polish_attempts += 1
+                                pol = try_polish()
+                                if pol.ok:
+                                    status = SOLVED
+                                    break
+                                next_polish = it + s.adapt_interval
                         if adapt:
                             self.level = adapt_level(self.level, s.rho_levels, prim, pscale, dual, dscale)
+            if s.polish is not None and status != SOLVED and iterations == s.max_iter:
+                self.polish_attempts += 1
+                pol = try_polish()          # at the cap: one last attempt on the final iterate
+                status = SOLVED if pol.ok else status
+            if status == SOLVED and pol is not None:
+                # the checked exact answer, and its multipliers as the next warm start
+                x, Gx, y_u, y_x = pol.U, pol.X, pol.y_u, pol.y_x
+                prim, dual = pol.prim, pol.dual
             self.x, self.y_u, self.y_x = x, y_u, y_x
         self.warm = True
         U = np.clip(self.x, lo_u, hi_u)

@@ -18,11 +18,12 @@ import numpy as np
 
 from . import __version__, progress
 from .admm import AdmmData, AdmmSettings, build_admm_data
+from .polish import PolishSettings
 from .budget import IterationCap, iteration_cap
 from .condense import MpcProblem, condense, problem_from_config
 from .robot import ConfigError, RobotConfig
 from .targets import Target, check_horizon, get_target
-from .tune import choose_rho, choose_soft_weight
+from .tune import ACCURACY_TARGET, choose_rho, choose_soft_weight
 from .offset_step import offset_arrays, offset_document, offset_for_config, offset_note, settings_from_file
 from .output import check_out_dir, write_files
 from .problem_file import problem_document, problem_name
@@ -110,6 +111,32 @@ def input_limit(prob: MpcProblem, double: bool, source: str = "") -> float:
     return float(min(cap, 10.0 ** np.floor(np.log10(safe))))
 
 
+POLISH_PASSES = 8           # checked exact solves per attempt (AL refinements and class corrections)
+POLISH_RHO_FACTOR = 100.0   # ρ_p of the active state rows over the largest stage-weight entry
+POLISH_TOL = {True: 1e-9, False: 1e-5}      # bound mismatch accepted, × the row's bound range
+POLISH_TOL_Y = {True: 1e-9, False: 1e-4}    # multiplier sign / stationarity, × the problem's scale
+
+
+def polish_settings(prob: MpcProblem, double: bool) -> PolishSettings | None:
+    """The polish's constants from the problem: ρ_p a factor POLISH_RHO_FACTOR above the largest
+    stage-weight entry (each augmented-Lagrangian pass then shrinks an active state row's mismatch
+    by about that factor, while the Riccati recursion stays well inside the float type's range),
+    the bound tolerances a fixed fraction of the widest input range (N) and of the narrowest
+    state range (state units), at what the float type resolves.
+
+    None for a float32 solver: the KKT check needs the equality solve's stationarity to a few
+    digits, and float32 does not resolve the LQ problem's conditioning (terminal weight over input
+    weight, ~1e8 on the pruning robot): measured, its classes cycle and 10 % of the check samples
+    reach the cap.  A float32 solver stops on eq (33), as before (README, "float32")."""
+    if not double:
+        return None
+    w = max(float(np.abs(2.0 * prob.Q).max()), float(np.abs(2.0 * prob.QN).max()))
+    tol = POLISH_TOL[double]
+    return PolishSettings(passes=POLISH_PASSES, rho=POLISH_RHO_FACTOR * w,
+                          tol_u=tol * float(np.max(prob.u_max - prob.u_min)),
+                          tol_x=tol * float(np.min(prob.x_max - prob.x_min)), tol_y=POLISH_TOL_Y[double])
+
+
 def solver_settings(config: RobotConfig, qp, double: bool) -> tuple[AdmmSettings, tuple[str, ...]]:
     """Settings from the robot file, with ρ and the soft weight chosen offline."""
     s = config.solver
@@ -118,10 +145,13 @@ def solver_settings(config: RobotConfig, qp, double: bool) -> tuple[AdmmSettings
                         eps_rel=s.eps_rel if double else s.eps_rel_float32, max_iter=s.max_iter, check_interval=s.check_interval,
                         rho_levels=s.rho_levels, adapt_interval=s.adapt_interval,
                         input_limit=input_limit(qp.prob, double, config.source))
-    soft = choose_soft_weight(qp)               # first: rho is tuned with the weight the solver ships
-    base = replace(base, soft_weight=soft.weight)
+    polish = polish_settings(qp.prob, double)
+    soft = choose_soft_weight(qp, full_range=polish is not None)   # first: rho is tuned with the weight the solver ships
+    base = replace(base, soft_weight=soft.weight, polish=polish)
     if s.rho == "auto":
-        choice = choose_rho(qp, base)
+        # with the polish, accuracy no longer depends on rho (a solve is accepted only after its KKT
+        # check): rho is chosen for the fewest iterations to the polish's trigger alone
+        choice = choose_rho(qp, base, accuracy=float("inf") if base.polish is not None else ACCURACY_TARGET)
         settings = replace(base, rho_input=choice.rho_input, rho_state=choice.rho_state)
         note = choice.note
     else:
@@ -270,6 +300,7 @@ def render_context(source_name: str, prob: MpcProblem, data: AdmmData, target: T
         u_lo="ws.lo_u[k * NU + i]" if est else f"{prefix}_u_min[i]",
         u_hi="ws.hi_u[k * NU + i]" if est else f"{prefix}_u_max[i]",
         u_shift=" + ws.ut[k * NU + i]" if est else "",
+        pol=data.settings.polish is not None,
     )
 
 

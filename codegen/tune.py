@@ -273,7 +273,9 @@ def choose_rho(qp: CondensedQP, base: AdmmSettings, samples: int = 12, seed: int
             f"{len(seqs) - cold} flights from hover to its references (seed {seed}, eps_abs {base.eps_abs:g},",
             f"eps_rel {base.eps_rel:g}): worst {worst} iterations, mean {mean:.1f}, worst error {err:.1e} N",
             ("against the exact optimum (no candidate met the target " if inaccurate
-             else "against the exact optimum (target ") + f"{accuracy:g} N).")
+             else "against the exact optimum (target ") + f"{accuracy:g} N)."
+            if np.isfinite(accuracy) else
+            "at eq (33) alone (no accuracy target: with the polish a solve is accepted only after its KKT check).")
     return RhoChoice(ru, rx, int(worst), mean, active_count, note)
 
 
@@ -303,29 +305,42 @@ def _state_multipliers(qp: CondensedQP, exact: "ExactQp", samples: int, seed: in
 
 
 def choose_soft_weight(qp: CondensedQP, samples: int = SOFT_WEIGHT_SAMPLES, seed: int = SOFT_WEIGHT_SEED,
-                       margin: float = SOFT_WEIGHT_MARGIN) -> SoftWeightChoice:
+                       margin: float = SOFT_WEIGHT_MARGIN, full_range: bool = True) -> SoftWeightChoice:
     """The exact-penalty weight w of the soft state rows.  With w above the ∞-norm of the state
     multipliers of the hard QP's optimum, the soft QP has the hard QP's solution (exact ℓ1
     penalty).  No finite w does this for every feasible state: the multipliers grow without
-    bound as a state approaches the edge of feasibility, and ADMM on a QP whose state rows
-    cannot be met needs on the order of w / (ρ · violation) iterations for its multipliers to
-    reach w, so a large w makes states outside the bounds slow.  The rule: ``margin`` × the
-    largest exact multiplier (DAQP's active set) over states of the `mpcgen check` distribution
-    (0.5 × the bounds), at least SOFT_WEIGHT_FLOOR, rounded up to two digits; the fraction of
-    feasible states over the *full* bounds that it covers is measured and recorded."""
+    bound as a state approaches the edge of feasibility (measured on the pruning robot at H = 20:
+    median 2e2, 99th percentile 4e5, largest 5e7 over 469 feasible states within the full bounds).
+
+    ``full_range`` (a polished solver): ``margin`` × the largest exact multiplier (DAQP's active
+    set) over feasible states within the *full* bounds and within 0.5 × the bounds (disjoint
+    seeds), so that a feasible state gets the hard answer unless it lies closer to the edge of
+    feasibility than every sampled one.  A large w costs the polished solver little: its check
+    accepts a state row as violated only with multiplier w, and its class corrections move rows
+    whose multiplier exceeds w there in one pass.
+    Otherwise (eq (33) ends the solve, float32): ADMM on a QP whose state rows cannot be met needs
+    on the order of w / (ρ · violation) iterations for its multipliers to reach w, so w is
+    ``margin`` × the largest multiplier within 0.5 × the bounds only, and the fraction of
+    full-range states it covers is recorded.  At least SOFT_WEIGHT_FLOOR, rounded up to two digits."""
     exact = ExactQp(qp)
     inner = _state_multipliers(qp, exact, samples, seed, 0.5)
     full = _state_multipliers(qp, exact, samples, seed + 1, 1.0)
     largest = max(inner, default=0.0)
-    w = max(SOFT_WEIGHT_FLOOR, margin * largest)
+    tail = max(full, default=0.0)
+    w = max(SOFT_WEIGHT_FLOOR, margin * (max(largest, tail) if full_range else largest))
     step = 10.0 ** np.floor(np.log10(w) - 1)
     w = float(np.ceil(w / step) * step)
     covered = float(np.mean([m < w for m in full])) if full else 1.0
-    tail = max(full, default=0.0)
-    note = (f"soft state-bound weight {w:g}: max({SOFT_WEIGHT_FLOOR:g}, {margin:g}x the largest state multiplier, "
-            f"{largest:.3g}, of",
-            f"the hard QP's exact optimum (DAQP) over {len(inner)} feasible states within 0.5x the bounds, seed {seed}).",
-            f"Over {len(full)} feasible states within the full bounds (seed {seed + 1}) it covers {100 * covered:.0f} %:",
-            f"the rest (multipliers up to {tail:.3g}, near the edge of feasibility) get a soft answer",
-            "that trades a small state-bound violation for input effort.")
+    if full_range:
+        note = (f"soft state-bound weight {w:g}: max({SOFT_WEIGHT_FLOOR:g}, {margin:g}x the largest state multiplier of",
+                f"the hard QP's exact optimum (DAQP): {tail:.3g} over {len(full)} feasible states within the full bounds",
+                f"(seed {seed + 1}), {largest:.3g} over {len(inner)} within 0.5x the bounds (seed {seed})).  A feasible state",
+                "closer to the edge of feasibility than every sampled one may need more and gets the soft answer.")
+    else:
+        note = (f"soft state-bound weight {w:g}: max({SOFT_WEIGHT_FLOOR:g}, {margin:g}x the largest state multiplier, "
+                f"{largest:.3g}, of",
+                f"the hard QP's exact optimum (DAQP) over {len(inner)} feasible states within 0.5x the bounds, seed {seed}).",
+                f"Over {len(full)} feasible states within the full bounds (seed {seed + 1}) it covers {100 * covered:.0f} %:",
+                f"the rest (multipliers up to {tail:.3g}, near the edge of feasibility) get a soft answer",
+                "that trades a small state-bound violation for input effort.")
     return SoftWeightChoice(w, largest, covered, tail, note)
