@@ -38,7 +38,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .condense import MpcProblem
-from .polish import PolishSettings, polish
+from .admm_batch import solve_batch, tables_of
+from .polish import PolishSettings
 
 # Status codes, shared with the generated C (mpc_solver.h).
 SOLVED = 0
@@ -271,6 +272,7 @@ class AdmmReference:
         self.ut = np.zeros((p.horizon, p.nu))    # input targets of the last solve (offset-free QP)
         self.reset()
         self._weights = [data.stage2] * (p.horizon - 1) + [data.terminal2]
+        self._tables = tables_of([data])
 
     def reset(self) -> None:
         p = self.data.prob
@@ -282,31 +284,7 @@ class AdmmReference:
         self.dual_evaluations = 0       # dual residuals formed since the reset (cost accounting)
         self.polish_attempts = 0        # checked exact solves tried since the reset
 
-    # -- one home per equation ------------------------------------------------------------
-    def _prox_state(self, v: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-        """Proximal step of w·dist(·, [lo, hi]) with parameter ρ_x (soft state rows): step w/ρ_x."""
-        step = self.data.soft_step[self.level]
-        return np.where(v > hi, np.maximum(hi, v - step), np.where(v < lo, np.minimum(lo, v + step), v))
-
-    @staticmethod
-    def _primal_residual(x, Gx, z_u, z_x):
-        """Eq (33), primal part: ‖Cx − z‖∞ and its scale max(‖Cx‖∞, ‖z‖∞) (the C forms them
-        inside the iteration's forward pass)."""
-        prim = max(np.abs(x - z_u).max(), np.abs(Gx - z_x).max())
-        prim_scale = max(np.abs(x).max(), np.abs(Gx).max(), np.abs(z_u).max(), np.abs(z_x).max())
-        return prim, prim_scale
-
-    def _dual_residual(self, x, Gx, y_u, y_x, q):
-        """Eq (33), dual part: ‖Px + q + Cᵀy‖∞ and its scale max(‖Px‖∞, ‖Cᵀy‖∞, ‖q‖∞), with
-        Px = 2N x + Γᵀ(W Γx) and Cᵀy = y_u + Γᵀ y_x."""
-        d, p = self.data, self.data.prob
-        W = np.array(self._weights)
-        Px = x @ d.input2.T + gamma_transpose(p.A, p.B, np.einsum("kij,kj->ki", W, Gx))
-        Cty = y_u + gamma_transpose(p.A, p.B, y_x)
-        dual = np.abs(Px + q + Cty).max()
-        dual_scale = max(np.abs(Px).max(), np.abs(Cty).max(), np.abs(q).max())
-        return dual, dual_scale
-
+    # -- cost ---------------------------------------------------------------------------
     def _objective_of(self, U: np.ndarray, X: np.ndarray, ref: np.ndarray) -> float:
         """Eq (9) of the inputs U whose predicted states (deviation, free response included)
         are X: Σ ½uᵀ(2N)u + ½eᵀW_k e, e = x_k − r_k."""
@@ -374,88 +352,20 @@ class AdmmReference:
         if self.warm:
             self._shift_warm_start()
             self.x = self.x + (np.vstack([ut_prev[1:], ut_prev[-1:]]) - self.ut)
-        else:
-            self.level = s.rho_levels // 2
-        iterations = 0
-        status = MAX_ITER
-        prim = dual = 0.0
-        accepted = False
-        if s.unconstrained_shortcut:
-            U, X = riccati_solve_exact(d.exact, A, B, -c)
-            if np.all(U >= lo_u) and np.all(U <= hi_u) and np.all(X >= lo_x) and np.all(X <= hi_x):
-                self.x, Gx_exact = U, X
-                self.y_u[:] = 0.0
-                self.y_x[:] = 0.0
-                status, accepted = SOLVED, True     # exact: no stopping test, residuals reported 0
-        if not accepted:
-            q = gamma_transpose(A, B, c)
-            q_norm = float(np.abs(q).max())
-            x = self.x
-            Gx = gamma_times(A, B, x)
-            z_u = np.clip(x, lo_u, hi_u)
-            z_x = np.clip(Gx, lo_x, hi_x)
-            y_u, y_x = self.y_u, self.y_x
-            a = s.alpha
-            lo_uH, hi_uH = np.broadcast_to(lo_u, (H, p.nu)), np.broadcast_to(hi_u, (H, p.nu))
 
-            def try_polish():
-                return polish(A, B, W, d.input2, c, lo_uH, hi_uH, lo_x, hi_x, s.soft_weight,
-                              z_u, z_x, y_u, y_x, s.polish, q_norm)
-            pol = None
-            next_polish = 0
-            if s.polish is not None and self.warm:
-                self.polish_attempts += 1
-                pol = try_polish()          # the warm start's active set, before any iteration
-                if pol.ok:
-                    status = SOLVED
-            for it in range(1, s.max_iter + 1 if status != SOLVED else 1):
-                rho_u, rho_x = d.rho_u[self.level], d.rho_x[self.level]
-                g = s.sigma * x + rho_u * z_u - y_u
-                h = rho_x * z_x - y_x - c
-                xt, Gxt = riccati_solve(d.admm[self.level], A, B, g, h)
-                x = a * xt + (1 - a) * x
-                Gx = a * Gxt + (1 - a) * Gx
-                v_u = a * xt + (1 - a) * z_u
-                v_x = a * Gxt + (1 - a) * z_x
-                z_u_new = np.clip(v_u + y_u * d.rho_u_inv[self.level], lo_u, hi_u)
-                z_x_new = self._prox_state(v_x + y_x * d.rho_x_inv[self.level], lo_x, hi_x)
-                y_u = y_u + rho_u * (v_u - z_u_new)
-                y_x = y_x + rho_x * (v_x - z_x_new)
-                z_u, z_x = z_u_new, z_x_new
-                iterations = it
-                prim, pscale = self._primal_residual(x, Gx, z_u, z_x)
-                if trace:
-                    result_trace.append(self.objective(x0, ref, np.clip(x, lo_u, hi_u), aff))
-                if it % s.check_interval == 0 or it == s.max_iter:
-                    # The dual residual costs two adjoint passes: formed only when the primal test
-                    # passes, for the ρ rule, and at the cap (the C does the same).
-                    prim_ok = prim <= s.eps_abs + s.eps_rel * pscale
-                    adapt = it % s.adapt_interval == 0
-                    if prim_ok or adapt or it == s.max_iter:
-                        dual, dscale = self._dual_residual(x, Gx, y_u, y_x, q)
-                        self.dual_evaluations += 1
-                        if prim_ok and dual <= s.eps_abs + s.eps_rel * dscale:
-                            if s.polish is None:
-                                status = SOLVED
-                                break
-                            if it >= next_polish:
-                                self.polish_attempts += 1
-                                pol = try_polish()
-                                if pol.ok:
-                                    status = SOLVED
-                                    break
-                                next_polish = it + s.adapt_interval
-                        if adapt:
-                            self.level = adapt_level(self.level, s.rho_levels, prim, pscale, dual, dscale)
-            if s.polish is not None and status != SOLVED and iterations == s.max_iter:
-                self.polish_attempts += 1
-                pol = try_polish()          # at the cap: one last attempt on the final iterate
-                status = SOLVED if pol.ok else status
-            if status == SOLVED and pol is not None:
-                # the checked exact answer, and its multipliers as the next warm start
-                x, Gx, y_u, y_x = pol.U, pol.X, pol.y_u, pol.y_x
-                prim, dual = pol.prim, pol.dual
-            self.x, self.y_u, self.y_x = x, y_u, y_x
+        def on_iteration(xb):
+            result_trace.append(self.objective(x0, ref, np.clip(xb[0], lo_u, hi_u), aff))
+        one = lambda a: np.asarray(a, dtype=float)[None]   # noqa: E731 -- the batch of one
+        out = solve_batch(d, self._tables, np.zeros(1, dtype=int), one(c),
+                          one(np.broadcast_to(lo_u, (H, p.nu))), one(np.broadcast_to(hi_u, (H, p.nu))),
+                          one(lo_x), one(hi_x), one(self.x), one(self.y_u), one(self.y_x),
+                          np.array([self.level]), np.array([self.warm]), on_iteration if trace else None)
+        self.x, self.y_u, self.y_x, self.level = out.x[0], out.y_u[0], out.y_x[0], int(out.level[0])
+        self.dual_evaluations += int(out.dual_evaluations[0])
+        self.polish_attempts += int(out.polish_attempts[0])
+        status, iterations = int(out.status[0]), int(out.iterations[0])
+        prim, dual, accepted = float(out.prim[0]), float(out.dual[0]), bool(out.accepted[0])
+        Gx_exact = out.Gx[0]
         self.warm = True
         U = np.clip(self.x, lo_u, hi_u)
 

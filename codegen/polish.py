@@ -5,24 +5,28 @@ active set an iterate suggests (OSQP's rule: a row is active when its z sits on 
 than its multiplier says), solves the QP with those rows as equalities *exactly*, and accepts the
 answer only if it satisfies the KKT conditions of the QP: every inactive row within its bounds,
 every active row's multiplier of the right sign (and, for a soft state row, at most the penalty
-weight w).  An accepted answer is the QP's optimum to rounding, so `solved` means the
-optimality conditions were checked in the user's units (N on the inputs, rad on the states),
-not that a residual fell below a tolerance whose meaning in N depends on the problem.
+weight w), the free inputs stationary.  An accepted answer is the QP's optimum to rounding, so
+`solved` means the optimality conditions were checked in the user's units (N on the inputs, rad
+on the states), not that a residual fell below a tolerance whose meaning in N depends on the
+problem.
 
 The QP (deviation form, see :mod:`codegen.admm`): inputs U (H×nu) within per-stage bounds
 [lo_u, hi_u], predicted states X = ΓU (x_0 = 0) with stage weights W_k and linear terms c_k, input
 weight R = 2N, soft state rows: w·dist(X, [lo_x, hi_x]) (an exact ℓ1 penalty).
 
-Row classes: inputs free / fixed at the upper (+1) or lower (−1) bound; state rows inactive (0),
-active at the upper (+1) / lower (−1) bound, or violated above (+2) / below (−2), where the soft
-penalty's multiplier is ±w and the row is free.  The equality-constrained problem is an LQ problem
-solved by one Riccati recursion factorised online (O(H)): a fixed input is eliminated exactly at
-its stage (its row of the gain is zero, its feed-forward the bound); an active state row gets an
-augmented-Lagrangian term λ(x − b) + ρ_p/2 (x − b)², whose multiplier estimate λ + ρ_p (x − b) is
-refined pass by pass.  When a pass fails the check, the classes are corrected as a primal-dual
-active-set method does (a free input outside its bounds is fixed there, a fixed input with a
-multiplier of the wrong sign is freed, a state row's class follows its position and multiplier)
-and the next pass re-solves, up to ``passes`` times.
+Row classes: inputs free (0) / fixed at the upper (+1) or lower (−1) bound; state rows inactive
+(0), active at the upper (+1) / lower (−1) bound, or violated above (+2) / below (−2), where the
+soft penalty's multiplier is ±w and the row is free.  The equality-constrained problem is an LQ
+problem solved by one Riccati recursion factorised online (O(H)): a fixed input is eliminated
+exactly at its stage (its row of the gain is zero, its feed-forward the bound); an active state
+row gets an augmented-Lagrangian term λ(x − b) + ρ_p/2 (x − b)², whose multiplier estimate
+λ + ρ_p (x − b) is refined pass by pass.  When a pass fails the check, the classes are corrected as
+a primal-dual active-set method does (a free input outside its bounds is fixed there, a fixed
+input with a multiplier of the wrong sign is freed, a state row's class follows its position and
+multiplier) and the next pass re-solves, up to ``passes`` times.
+
+Every function works on a batch of QPs at once (leading axis b): the generator's tuning solves
+hundreds together; the twin of the C is the batch of one.
 """
 from __future__ import annotations
 
@@ -31,26 +35,72 @@ from dataclasses import dataclass
 import numpy as np
 
 
-
 @dataclass(frozen=True)
 class PolishSettings:
     passes: int            # equality-constrained solves per attempt (refinement + class corrections)
     rho: float             # ρ_p of the augmented Lagrangian on active state rows
-    tol_u: float           # N: input bound violation accepted (and the free inputs' stationarity, scaled)
-    tol_x: float           # rad (state units): state bound violation / active-row mismatch accepted
+    tol_u: float           # N: input bound violation accepted
+    tol_x: float           # state units: state bound violation / active-row mismatch accepted
     tol_y: float           # relative: multiplier sign / stationarity tolerance, × the problem's scale
+
+
+POLISH_PASSES = 8           # checked exact solves per attempt (AL refinements and class corrections)
+POLISH_RHO_FACTOR = 100.0   # ρ_p of the active state rows over the largest stage-weight entry
+POLISH_TOL = {True: 1e-9, False: 1e-5}      # bound mismatch accepted, × the row's bound range
+POLISH_TOL_Y = {True: 1e-9, False: 1e-4}    # multiplier sign / stationarity, × the problem's scale
+
+
+def polish_settings(prob, double: bool) -> PolishSettings | None:
+    """The polish's constants from the problem: ρ_p a factor POLISH_RHO_FACTOR above the largest
+    stage-weight entry (each augmented-Lagrangian pass then shrinks an active state row's mismatch
+    by about that factor, while the Riccati recursion stays well inside the float type's range),
+    the bound tolerances a fixed fraction of the widest input range (N) and of the narrowest
+    state range (state units), at what the float type resolves.
+
+    None for a float32 solver: the KKT check needs the equality solve's stationarity to a few
+    digits, and float32 does not resolve the LQ problem's conditioning (terminal weight over input
+    weight, ~1e8 on the pruning robot): measured, its classes cycle and 10 % of the check samples
+    reach the cap.  A float32 solver stops on eq (33), as before (README, "float32")."""
+    if not double:
+        return None
+    w = max(float(np.abs(2.0 * prob.Q).max()), float(np.abs(2.0 * prob.QN).max()))
+    tol = POLISH_TOL[double]
+    return PolishSettings(passes=POLISH_PASSES, rho=POLISH_RHO_FACTOR * w,
+                          tol_u=tol * float(np.max(prob.u_max - prob.u_min)),
+                          tol_x=tol * float(np.min(prob.x_max - prob.x_min)), tol_y=POLISH_TOL_Y[double])
 
 
 @dataclass
 class PolishResult:
-    ok: bool
-    U: np.ndarray          # H×nu
-    X: np.ndarray          # H×nx (ΓU)
+    ok: np.ndarray         # (b,) bool
+    U: np.ndarray          # (b, H, nu)
+    X: np.ndarray          # (b, H, nx) = ΓU
     y_u: np.ndarray        # multipliers of the input rows (OSQP sign: > 0 at an upper bound)
     y_x: np.ndarray        # multipliers of the state rows
-    passes: int
-    prim: float            # largest bound violation of the last pass (input N / state units)
-    dual: float            # largest stationarity residual on the free inputs
+    prim: np.ndarray       # (b,) largest bound violation of the last pass (input N / state units)
+    dual: np.ndarray       # (b,) largest stationarity residual on the free inputs
+
+
+def _mv(M, v):
+    """Batched matrix-vector product: M (b, i, j), v (b, j) -> (b, i)."""
+    return np.einsum("bij,bj->bi", M, v)
+
+
+def _mtv(M, v):
+    """Batched M'v: M (b, i, j), v (b, i) -> (b, j)."""
+    return np.einsum("bij,bi->bj", M, v)
+
+
+def gamma_transpose_b(A, B, v):
+    """Γᵀ v for a batch: v (b, H, nx) -> (b, H, nu), by the adjoint recursion."""
+    H = v.shape[1]
+    out = np.empty(v.shape[:2] + (B.shape[1],))
+    lam = v[:, H - 1].copy()
+    for k in range(H - 1, -1, -1):
+        out[:, k] = lam @ B
+        if k > 0:
+            lam = v[:, k - 1] + lam @ A
+    return out
 
 
 def classify(lo_u, hi_u, lo_x, hi_x, z_u, z_x, y_u, y_x):
@@ -59,100 +109,118 @@ def classify(lo_u, hi_u, lo_x, hi_x, z_u, z_x, y_u, y_x):
     iu = np.where(hi_u - z_u < y_u, 1, np.where(z_u - lo_u < -y_u, -1, 0))
     ix = np.where(z_x > hi_x, 2, np.where(z_x < lo_x, -2,
                   np.where(hi_x - z_x < y_x, 1, np.where(z_x - lo_x < -y_x, -1, 0))))
-    return iu.astype(int), ix.astype(int)
+    return iu.astype(np.int8), ix.astype(np.int8)
 
 
 def equality_solve(A, B, W, R, c, iu, ix, lam, lo_u, hi_u, lo_x, hi_x, w, rho):
-    """The LQ problem with the classes as equalities: Riccati factorised for this active set.
+    """The LQ problems with the classes as equalities, Riccati factorised for each active set.
     Returns (U, X)."""
-    H, nu = iu.shape
+    nb, H, nu = iu.shape
     nx = A.shape[0]
     act = np.abs(ix) == 1
     b_x = np.where(ix > 0, hi_x, lo_x)
     Wd = np.where(act, rho, 0.0)                                   # extra diagonal weight
     ct = c + np.where(ix == 2, w, 0.0) - np.where(ix == -2, w, 0.0) + np.where(act, lam - rho * b_x, 0.0)
-    K = np.empty((H, nu, nx))
-    d = np.empty((H, nu))
-    S = W[H - 1] + np.diag(Wd[H - 1])
-    s = ct[H - 1].copy()
+    free_all = iu == 0
+    b_all = np.where(iu > 0, hi_u, np.where(iu < 0, lo_u, 0.0))
+    K = np.empty((nb, H, nu, nx))
+    d = np.empty((nb, H, nu))
+    eye_u, eye_x = np.eye(nu), np.eye(nx)
+    BT, AT, RT = B.T, A.T, R.T
+    S = W[H - 1] + Wd[:, H - 1, :, None] * eye_x
+    s = ct[:, H - 1].copy()
     for k in range(H - 1, -1, -1):
         SB = S @ B
-        G = R + B.T @ SB
-        free = iu[k] == 0
-        b = np.where(iu[k] > 0, hi_u[k], np.where(iu[k] < 0, lo_u[k], 0.0))
-        Gm = np.where(np.outer(free, free), G, 0.0) + np.diag((~free).astype(float))
-        rhs_K = np.where(free[:, None], SB.T @ A, 0.0)
-        rhs_d = np.where(free, -(B.T @ s + G @ b), b)
-        K[k] = np.linalg.solve(Gm, rhs_K)
-        d[k] = np.linalg.solve(Gm, rhs_d)
+        G = R + BT @ SB
+        free = free_all[:, k]
+        fixed = ~free
+        b = b_all[:, k]
+        Gm = G * (free[:, :, None] & free[:, None, :]) + fixed[:, :, None] * eye_u
+        rhs = np.empty((nb, nu, nx + 1))
+        rhs[:, :, :nx] = np.swapaxes(SB, 1, 2) @ A * free[:, :, None]
+        rhs[:, :, nx] = np.where(free, -(s @ B + (G @ b[:, :, None])[:, :, 0]), b)
+        sol = np.linalg.solve(Gm, rhs)
+        Kk, dk = sol[:, :, :nx], sol[:, :, nx]
+        K[:, k], d[:, k] = Kk, dk
         if k > 0:
-            Acl = A - B @ K[k]
-            SBd = SB @ d[k]
-            s = ct[k - 1] - K[k].T @ (R @ d[k]) + Acl.T @ (SBd + s)
-            S = W[k - 1] + np.diag(Wd[k - 1]) + K[k].T @ R @ K[k] + Acl.T @ S @ Acl
-            S = 0.5 * (S + S.T)
-    U = np.empty((H, nu))
-    X = np.empty((H, nx))
-    x = np.zeros(nx)
+            Acl = A - B @ Kk
+            AclT = np.swapaxes(Acl, 1, 2)
+            t = (SB @ dk[:, :, None])[:, :, 0] + s
+            s = ct[:, k - 1] - (np.swapaxes(Kk, 1, 2) @ (dk @ RT)[:, :, None])[:, :, 0] + (AclT @ t[:, :, None])[:, :, 0]
+            S = W[k - 1] + Wd[:, k - 1, :, None] * eye_x + np.swapaxes(Kk, 1, 2) @ (R @ Kk) + AclT @ (S @ Acl)
+            S = 0.5 * (S + np.swapaxes(S, 1, 2))
+    U = np.empty((nb, H, nu))
+    X = np.empty((nb, H, nx))
+    x = np.zeros((nb, nx))
     for k in range(H):
-        U[k] = d[k] - K[k] @ x
-        x = A @ x + B @ U[k]
-        X[k] = x
+        U[:, k] = d[:, k] - (K[:, k] @ x[:, :, None])[:, :, 0]
+        x = x @ AT + U[:, k] @ BT
+        X[:, k] = x
     return U, X
 
 
+def _bmax(a):
+    return np.abs(a).reshape(a.shape[0], -1).max(axis=1, initial=0.0)
+
+
 def polish(A, B, W, R, c, lo_u, hi_u, lo_x, hi_x, w, z_u, z_x, y_u, y_x, settings: PolishSettings,
-           q_norm: float) -> PolishResult:
-    """Classify from the iterate, then up to ``settings.passes`` checked equality solves."""
-    from .admm import gamma_transpose  # noqa: PLC0415 -- admm imports this module
+           q_norm) -> PolishResult:
+    """Classify from the iterates, then up to ``settings.passes`` checked equality solves; a QP
+    whose check passed keeps that pass's answer (later passes do not touch it)."""
+    s = settings
+    nb = c.shape[0]
     iu, ix = classify(lo_u, hi_u, lo_x, hi_x, z_u, z_x, y_u, y_x)
     lam = np.where(np.abs(ix) == 1, y_x, 0.0)
-    s = settings
-    res = None
-    for p in range(1, s.passes + 1):
-        U, X = equality_solve(A, B, W, R, c, iu, ix, lam, lo_u, hi_u, lo_x, hi_x, w, s.rho)
-        b_x = np.where(ix > 0, hi_x, lo_x)
-        lam_new = np.where(np.abs(ix) == 1, lam + s.rho * (X - b_x),
-                           np.where(ix == 2, w, np.where(ix == -2, -w, 0.0)))
-        WX = np.einsum("kij,kj->ki", W, X)
-        grad = U @ R.T + gamma_transpose(A, B, WX + c + lam_new)
+    q_norm = np.broadcast_to(np.asarray(q_norm, dtype=float), (nb,))
+    out = None
+    todo = np.arange(nb)
+    for _ in range(s.passes):
+        sub = (lambda a: a[todo])
+        U, X = equality_solve(A, B, W, R, sub(c), iu[todo], ix[todo], lam[todo], sub(lo_u), sub(hi_u),
+                              sub(lo_x), sub(hi_x), w, s.rho)
+        cu, cx, lo_ut, hi_ut, lo_xt, hi_xt = iu[todo], ix[todo], sub(lo_u), sub(hi_u), sub(lo_x), sub(hi_x)
+        act = np.abs(cx) == 1
+        b_x = np.where(cx > 0, hi_xt, lo_xt)
+        lam_new = np.where(act, lam[todo] + s.rho * (X - b_x), np.where(cx == 2, w, np.where(cx == -2, -w, 0.0)))
+        grad = U @ R.T + gamma_transpose_b(A, B, np.einsum("kij,bkj->bki", W, X) + sub(c) + lam_new)
         yu = -grad
         # the scale of the tolerances: not the violated rows' ±w (a large w would loosen them)
-        scale = max(q_norm, float(np.abs(np.where(np.abs(ix) == 1, lam_new, 0.0)).max(initial=0.0)),
-                    float(np.abs(yu).max(initial=0.0)), 1.0)
-        ty = s.tol_y * scale
-        free = iu == 0
-        # primal: free inputs within bounds, inactive states within, active ones on their bound,
-        # violated ones beyond theirs
-        viol_u = np.where(free, np.maximum(U - hi_u, lo_u - U), 0.0)
-        viol_x = np.where(ix == 0, np.maximum(X - hi_x, lo_x - X),
-                          np.where(np.abs(ix) == 1, np.abs(X - b_x),
-                                   np.where(ix == 2, hi_x - X, X - lo_x)))
-        prim_u = float(viol_u.max(initial=0.0))
-        prim_x = float(viol_x.max(initial=0.0))
-        stat = float(np.abs(np.where(free, yu, 0.0)).max(initial=0.0))
-        # dual: signs (and |λ| ≤ w on the soft rows)
-        bad_u = np.where(iu > 0, yu < -ty, np.where(iu < 0, yu > ty, False))
-        bad_x = np.where(ix == 1, (lam_new < -ty) | (lam_new > w + ty),
-                         np.where(ix == -1, (lam_new > ty) | (lam_new < -w - ty), False))
-        ok = (prim_u <= s.tol_u and prim_x <= s.tol_x and stat <= ty
-              and not bad_u.any() and not bad_x.any()
-              and np.all(np.isfinite(U)) and np.all(np.isfinite(X)))
-        res = PolishResult(bool(ok), U, X, np.where(free, 0.0, yu), lam_new, p, max(prim_u, prim_x), stat)
-        if ok:
-            return res
+        scale = np.maximum.reduce([q_norm[todo], _bmax(np.where(act, lam_new, 0.0)), _bmax(yu), np.ones(todo.size)])
+        ty = (s.tol_y * scale)[:, None, None]
+        free = cu == 0
+        viol_u = np.where(free, np.maximum(U - hi_ut, lo_ut - U), 0.0)
+        viol_x = np.where(cx == 0, np.maximum(X - hi_xt, lo_xt - X),
+                          np.where(act, np.abs(X - b_x), np.where(cx == 2, hi_xt - X, X - lo_xt)))
+        prim_u = viol_u.reshape(todo.size, -1).max(axis=1)
+        prim_x = viol_x.reshape(todo.size, -1).max(axis=1)
+        stat = _bmax(np.where(free, yu, 0.0))
+        bad_u = np.where(cu > 0, yu < -ty, np.where(cu < 0, yu > ty, False))
+        bad_x = np.where(cx == 1, (lam_new < -ty) | (lam_new > w + ty),
+                         np.where(cx == -1, (lam_new > ty) | (lam_new < -w - ty), False))
+        finite = np.isfinite(U).reshape(todo.size, -1).all(axis=1) & np.isfinite(X).reshape(todo.size, -1).all(axis=1)
+        ok = ((prim_u <= s.tol_u) & (prim_x <= s.tol_x) & (stat <= ty[:, 0, 0])
+              & ~bad_u.reshape(todo.size, -1).any(axis=1) & ~bad_x.reshape(todo.size, -1).any(axis=1) & finite)
+        if out is None:
+            out = PolishResult(np.zeros(nb, dtype=bool), np.zeros((nb,) + U.shape[1:]), np.zeros((nb,) + X.shape[1:]),
+                               np.zeros((nb,) + U.shape[1:]), np.zeros((nb,) + X.shape[1:]), np.zeros(nb), np.zeros(nb))
+        out.ok[todo], out.U[todo], out.X[todo] = ok, U, X
+        out.y_u[todo], out.y_x[todo] = np.where(free, 0.0, yu), lam_new
+        out.prim[todo], out.dual[todo] = np.maximum(prim_u, prim_x), stat
         # primal-dual active-set corrections for the next pass
-        iu = np.where(free & (U > hi_u + s.tol_u), 1, np.where(free & (U < lo_u - s.tol_u), -1, iu))
-        iu = np.where(bad_u, 0, iu)
-        ix_new = ix.copy()
-        ix_new = np.where((ix == 0) & (X > hi_x + s.tol_x), 1, ix_new)
-        ix_new = np.where((ix == 0) & (X < lo_x - s.tol_x), -1, ix_new)
-        ix_new = np.where((ix == 1) & (lam_new > w + ty), 2, ix_new)
-        ix_new = np.where((ix == -1) & (lam_new < -w - ty), -2, ix_new)
-        ix_new = np.where((np.abs(ix) == 1) & (ix * lam_new < -ty), 0, ix_new)
-        ix_new = np.where((ix == 2) & (X < hi_x - s.tol_x), 1, ix_new)
-        ix_new = np.where((ix == -2) & (X > lo_x + s.tol_x), -1, ix_new)
+        tu = s.tol_u
+        cu = np.where(free & (U > hi_ut + tu), 1, np.where(free & (U < lo_ut - tu), -1, cu))
+        cu = np.where(bad_u, 0, cu)
+        tx = s.tol_x
+        nx_ = cx.copy()
+        nx_ = np.where((cx == 0) & (X > hi_xt + tx), 1, nx_)
+        nx_ = np.where((cx == 0) & (X < lo_xt - tx), -1, nx_)
+        nx_ = np.where(bad_x & (cx * lam_new < -ty), 0, np.where(bad_x, 2 * cx, nx_))
+        nx_ = np.where((cx == 2) & (X < hi_xt - tx), 1, nx_)
+        nx_ = np.where((cx == -2) & (X > lo_xt + tx), -1, nx_)
         # an active row keeps its refined multiplier, one that was violated starts at ±w, a new one at 0
-        lam = np.where(np.abs(ix_new) == 1, lam_new, 0.0)
-        ix = ix_new
-    return res
+        iu[todo], ix[todo] = cu, nx_
+        lam[todo] = np.where(np.abs(nx_) == 1, lam_new, 0.0)
+        todo = todo[~ok]
+        if todo.size == 0:
+            break
+    return out

@@ -18,7 +18,7 @@ import numpy as np
 
 from . import __version__, progress
 from .admm import AdmmData, AdmmSettings, build_admm_data
-from .polish import PolishSettings
+from .polish import polish_settings
 from .budget import IterationCap, iteration_cap
 from .condense import MpcProblem, condense, problem_from_config
 from .robot import ConfigError, RobotConfig
@@ -109,32 +109,6 @@ def input_limit(prob: MpcProblem, double: bool, source: str = "") -> float:
             f"{max(float(safe), 0.0):.1e}); use smaller weights or a shorter horizon"
             + ("" if double else ", or --float double"))
     return float(min(cap, 10.0 ** np.floor(np.log10(safe))))
-
-
-POLISH_PASSES = 8           # checked exact solves per attempt (AL refinements and class corrections)
-POLISH_RHO_FACTOR = 100.0   # ρ_p of the active state rows over the largest stage-weight entry
-POLISH_TOL = {True: 1e-9, False: 1e-5}      # bound mismatch accepted, × the row's bound range
-POLISH_TOL_Y = {True: 1e-9, False: 1e-4}    # multiplier sign / stationarity, × the problem's scale
-
-
-def polish_settings(prob: MpcProblem, double: bool) -> PolishSettings | None:
-    """The polish's constants from the problem: ρ_p a factor POLISH_RHO_FACTOR above the largest
-    stage-weight entry (each augmented-Lagrangian pass then shrinks an active state row's mismatch
-    by about that factor, while the Riccati recursion stays well inside the float type's range),
-    the bound tolerances a fixed fraction of the widest input range (N) and of the narrowest
-    state range (state units), at what the float type resolves.
-
-    None for a float32 solver: the KKT check needs the equality solve's stationarity to a few
-    digits, and float32 does not resolve the LQ problem's conditioning (terminal weight over input
-    weight, ~1e8 on the pruning robot): measured, its classes cycle and 10 % of the check samples
-    reach the cap.  A float32 solver stops on eq (33), as before (README, "float32")."""
-    if not double:
-        return None
-    w = max(float(np.abs(2.0 * prob.Q).max()), float(np.abs(2.0 * prob.QN).max()))
-    tol = POLISH_TOL[double]
-    return PolishSettings(passes=POLISH_PASSES, rho=POLISH_RHO_FACTOR * w,
-                          tol_u=tol * float(np.max(prob.u_max - prob.u_min)),
-                          tol_x=tol * float(np.min(prob.x_max - prob.x_min)), tol_y=POLISH_TOL_Y[double])
 
 
 def solver_settings(config: RobotConfig, qp, double: bool) -> tuple[AdmmSettings, tuple[str, ...]]:

@@ -149,8 +149,8 @@ _SCHEMA: dict[str, dict[str, Field]] = {
     },
     "solver": {
         "max_iter": Field("int", positive, 2000, "iteration cap"),
-        "eps_abs": Field("float", positive, 1e-7, "eq (33) absolute tolerance, double solver"),
-        "eps_rel": Field("float", nonneg, 1e-8, "eq (33) relative tolerance, double solver"),
+        "eps_abs": Field("float", positive, 1e-3, "eq (33) absolute tolerance, double solver (triggers the polish's KKT check)"),
+        "eps_rel": Field("float", nonneg, 1e-3, "eq (33) relative tolerance, double solver"),
         "alpha": Field("float", _alpha, 1.6, "over-relaxation"),
         "sigma": Field("float", positive, 1e-6, "proximal weight on the primal"),
         "rho": Field(WordOr("auto", ("floats", 2)), positive, "auto", "tuned at generation"),

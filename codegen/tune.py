@@ -3,12 +3,12 @@
 Exact optima and multipliers come from DAQP (a dual active-set solver: exact on the active set
 it ends on), set up once per generation.
 
-The choice runs the ADMM on sampled QPs (deterministic seed, so generation stays
-byte-reproducible): random states of the `mpcgen check` distribution solved cold, and flights
-from hover to references drawn with the next seed, solved warm step after step; the candidate with the fewest
-iterations in the worst case wins (a flight computer's period has to hold the worst step).
-For speed it uses :func:`admm_dense`, the same iteration written with the dense condensed
-matrices (K⁻¹, Γ, P); a test checks it against the Riccati reference.
+The choice runs the solver's own numpy twin (codegen.admm_batch: every candidate and every
+sampled QP in one batch, so the cost is linear in H) on sampled QPs (deterministic seed, so
+generation stays byte-reproducible): random states of the `mpcgen check` distribution solved
+cold, and flights from hover to references drawn with the next seed, solved warm step after
+step; the candidate with the fewest iterations in the worst case wins (a flight computer's period
+has to hold the worst step).
 """
 from __future__ import annotations
 
@@ -16,8 +16,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .admm import AdmmSettings, adapt_level, input_rho_scale, rho_ladder
+from .admm import AdmmData, AdmmSettings, build_admm_data, input_rho_scale
+from .admm_batch import solve_batch, tables_of
 from .condense import CondensedQP, MpcProblem
+from .polish import polish_settings
 
 
 @dataclass(frozen=True)
@@ -44,74 +46,12 @@ def sample_instances(prob: MpcProblem, count: int, seed: int, state_range: float
     return out
 
 
-def ladder_inverses(qp: CondensedQP, settings: AdmmSettings) -> list[np.ndarray]:
-    """K⁻¹ for every ρ level (dense; offline use only)."""
-    prob = qp.prob
-    out = []
-    scale = input_rho_scale(prob)
-    for f in rho_ladder(settings):
-        rho = row_rho(prob, settings, f, scale)
-        out.append(np.linalg.inv(qp.P + settings.sigma * np.eye(prob.n) + qp.C.T @ (rho[:, None] * qp.C)))
-    return out
-
-
 def row_rho(prob: MpcProblem, settings: AdmmSettings, factor: float, scale: np.ndarray | None = None) -> np.ndarray:
     """ρ of every constraint row at one ladder level, as build_admm_data lays it out (``scale``:
     :func:`input_rho_scale`, computed when not given)."""
     scale = input_rho_scale(prob) if scale is None else scale
     return np.concatenate([np.tile(settings.rho_input * factor * scale, prob.horizon),
                            np.full(prob.nx * prob.horizon, settings.rho_state * factor)])
-
-
-def admm_dense(qp: CondensedQP, settings: AdmmSettings, q: np.ndarray, l: np.ndarray, u: np.ndarray,
-               Kinvs: list[np.ndarray] | None = None, x: np.ndarray | None = None,
-               y: np.ndarray | None = None, level: int | None = None, stats: dict | None = None):
-    """ADMM (the algorithm of :mod:`codegen.admm`, ρ ladder and lazy dual residual included) with
-    dense matrices, from (x, y, level) or cold.  Returns (x, iterations, converged, y, level);
-    ``stats["dual_evaluations"]`` (if given) counts the dual residuals formed."""
-    prob = qp.prob
-    n = prob.n
-    C, P = qp.C, qp.P
-    Kinvs = ladder_inverses(qp, settings) if Kinvs is None else Kinvs
-    scale = input_rho_scale(prob)
-    rhos = [row_rho(prob, settings, f, scale) for f in rho_ladder(settings)]      # once per call, not per iteration
-    rho_invs = [1.0 / r for r in rhos]
-    level = settings.rho_levels // 2 if level is None else level
-    a, w = settings.alpha, settings.soft_weight
-    x = np.zeros(n) if x is None else x
-    z = np.clip(C @ x, l, u)
-    y = np.zeros(C.shape[0]) if y is None else y
-    soft = np.arange(z.size) >= n
-    q_norm = np.abs(q).max()
-    for it in range(1, settings.max_iter + 1):
-        rho, rho_inv = rhos[level], rho_invs[level]
-        xt = Kinvs[level] @ (settings.sigma * x - q + C.T @ (rho * z - y))
-        Cxt = C @ xt
-        x = a * xt + (1 - a) * x
-        v = a * Cxt + (1 - a) * z
-        t = v + y * rho_inv
-        step = w * rho_inv
-        zs = np.where(t > u, np.maximum(u, t - step), np.where(t < l, np.minimum(l, t + step), t))
-        zn = np.where(soft, zs, np.clip(t, l, u))
-        y = y + rho * (v - zn)
-        z = zn
-        if it % settings.check_interval == 0 or it == settings.max_iter:
-            Cx = C @ x
-            prim = np.abs(Cx - z).max()
-            pscale = max(np.abs(Cx).max(), np.abs(z).max())
-            prim_ok = prim <= settings.eps_abs + settings.eps_rel * pscale
-            adapt = it % settings.adapt_interval == 0
-            if prim_ok or adapt or it == settings.max_iter:
-                Px, Cty = P @ x, C.T @ y
-                dual = np.abs(Px + q + Cty).max()
-                dscale = max(np.abs(Px).max(), np.abs(Cty).max(), q_norm)
-                if stats is not None:
-                    stats["dual_evaluations"] = stats.get("dual_evaluations", 0) + 1
-                if prim_ok and dual <= settings.eps_abs + settings.eps_rel * dscale:
-                    return x, it, True, y, level
-                if adapt:
-                    level = adapt_level(level, settings.rho_levels, prim, pscale, dual, dscale)
-    return x, settings.max_iter, False, y, level
 
 
 RHO_INPUT_GRID = (3e-2, 1e-1, 3e-1)
@@ -160,122 +100,156 @@ class ExactQp:
         return np.asarray(x, dtype=float), np.asarray(info["lam"], dtype=float)
 
 
-def _is_active(qp: CondensedQP, Pinv: np.ndarray, q, l, u) -> bool:
-    CU = qp.C @ (-Pinv @ q)
-    return not (np.all(CU >= l) and np.all(CU <= u))
+TUNING_CAP = 1000          # iterations: a candidate that needs more on a tuning QP cannot win
 
 
-def shift(prob: MpcProblem, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The next step's warm start: primal and dual shifted by one stage (as the C does)."""
-    nu, n = prob.nu, prob.n
-    xs = np.concatenate([x[nu:], x[-nu:]])
-    yu = np.concatenate([y[nu:n], np.zeros(nu)])
-    yx = np.concatenate([y[n + prob.nx:], np.zeros(prob.nx)])
-    return xs, np.concatenate([yu, yx])
+def _problem_vectors(data: AdmmData, x0: np.ndarray, ref: np.ndarray):
+    """(c, lo_x, hi_x) of the deviation QPs of a batch of states x0 (b, nx) and references (b, H, nx)."""
+    p = data.prob
+    H = p.horizon
+    W = np.array([data.stage2] * (H - 1) + [data.terminal2])
+    free = np.empty(ref.shape)
+    x = x0
+    for k in range(H):
+        x = x @ p.A.T
+        free[:, k] = x
+    c = np.einsum("kij,bkj->bki", W, free - ref)
+    return c, p.x_min - free, p.x_max - free
 
 
-def tuning_set(qp: CondensedQP, samples: int, seed: int):
-    """The QPs ρ is chosen on, as sequences [(q, l, u, U*, active)] solved warm in order (a
-    sequence of one is a cold solve):
-
-    - ``samples`` QPs with an active bound from :func:`sample_instances` (the `mpcgen check`
-      distribution: states within 50 % of their bounds), each solved cold;
-    - flights: ``samples // 2`` references of that distribution drawn with ``seed + 1`` flown from hover, five
-      steps of the linear model driven by the exact optimum's first input, solved warm in order
-      (as the flight computer does; steps whose unconstrained optimum is feasible take the exact
-      shortcut).  These are the constrained steps a set-point change or take-off gives; without
-      them the choice may fit only the random states and take several times longer on them
-      (measured on the paper's closed loop, README "How rho is chosen")."""
-    prob = qp.prob
-    Pinv = np.linalg.inv(qp.P)
-    exact = ExactQp(qp)
-    seqs = []
-    for inst in sample_instances(prob, 4 * samples, seed):
-        q, l, u = qp.vectors(inst.x0, inst.ref)
-        if _is_active(qp, Pinv, q, l, u):
-            sol = exact(q, l, u)
-            if sol is not None:
-                seqs.append([(q, l, u, sol[0], True)])
-        if len(seqs) == samples:
-            break
-    for inst in sample_instances(prob, samples // 2, seed + 1):
-        x, seq = np.zeros(prob.nx), []
-        for _ in range(FLIGHT_STEPS):
-            q, l, u = qp.vectors(x, inst.ref)
-            active = _is_active(qp, Pinv, q, l, u)
-            sol = exact(q, l, u) if active else (-Pinv @ q, None)   # inactive: the unconstrained optimum is exact
-            if sol is None:
-                break
-            U = sol[0]
-            seq.append((q, l, u, U, active))
-            x = prob.A @ x + prob.B @ U[:prob.nu]
-        if any(active for *_, active in seq):
-            seqs.append(seq)
-    return seqs
+def tuning_set(prob: MpcProblem, samples: int, seed: int):
+    """The QPs ρ is chosen on: (x0 (b, nx), ref (b, H, nx)) of ``4 × samples`` states of the
+    `mpcgen check` distribution (seed ``seed``; solved cold: those whose unconstrained optimum is
+    feasible take the exact shortcut and do not count), and ``samples // 2`` references of that
+    distribution drawn with ``seed + 1``, flown from hover for FLIGHT_STEPS steps of the linear
+    model (solved warm in order, as the flight computer does).  The flights are the constrained
+    steps a set-point change or take-off gives; without them the choice may fit only the random
+    states and take several times longer on them (README "How rho is chosen")."""
+    cold = sample_instances(prob, 4 * samples, seed)
+    flights = sample_instances(prob, samples // 2, seed + 1)
+    stack = lambda insts, f: np.array([f(i) for i in insts])    # noqa: E731
+    return ((stack(cold, lambda i: i.x0), stack(cold, lambda i: i.ref)),
+            (np.zeros((len(flights), prob.nx)), stack(flights, lambda i: i.ref)))
 
 
-def _evaluate(qp: CondensedQP, settings: AdmmSettings, seqs, budget: int):
-    """Iterations of every active QP of ``seqs`` (warm along each sequence) and the worst error;
-    None as soon as one QP needs more than ``budget`` iterations (it cannot win)."""
-    prob = qp.prob
-    s = replace(settings, max_iter=min(settings.max_iter, budget))
-    Kinvs = ladder_inverses(qp, s)
-    its, err = [], 0.0
-    for seq in seqs:
-        x, y, level = np.zeros(prob.n), np.zeros(prob.m), None
-        for k, (q, l, u, U_star, active) in enumerate(seq):
-            if k:
-                x, y = shift(prob, x, y)
-            if not active:
-                x, y = U_star, np.zeros(prob.m)
-                continue
-            x, it, ok, y, level = admm_dense(qp, s, q, l, u, Kinvs, x, y, level)
-            if not ok:
-                return None
-            its.append(it)
-            err = max(err, float(np.abs(x - U_star).max()))
-    return its, err
+def _shift_b(x, y_u, y_x):
+    """The next step's warm start, per sample (as the C: primal stage repeated, dual zero)."""
+    x = np.concatenate([x[:, 1:], x[:, -1:]], axis=1)
+    y_u = np.concatenate([y_u[:, 1:], np.zeros_like(y_u[:, :1])], axis=1)
+    y_x = np.concatenate([y_x[:, 1:], np.zeros_like(y_x[:, :1])], axis=1)
+    return x, y_u, y_x
+
+
+def run_tuning_set(datas: list[AdmmData], prob: MpcProblem, seqs, cap: int):
+    """Solve the tuning set with every candidate (one AdmmData each) in one batch: returns per
+    candidate (iterations of the solves that iterated, a list; whether every solve ended solved;
+    the input sequences of the cold solves and of the flights' steps, for the accuracy test)."""
+    (cx0, cref), (fx0, fref) = seqs
+    nc, ncold, nfl = len(datas), cx0.shape[0], fx0.shape[0]
+    T = tables_of(datas)
+    levels = datas[0].settings.rho_levels
+    data = replace(datas[0], settings=replace(datas[0].settings, max_iter=cap))
+    H, nu, nx = prob.horizon, prob.nu, prob.nx
+    its = [[] for _ in range(nc)]
+    ok = np.ones(nc, dtype=bool)
+    answers = [[] for _ in range(nc)]
+    base_of = lambda n: np.repeat(np.arange(nc) * levels, n)    # noqa: E731
+    # cold QPs
+    x0, ref = np.tile(cx0, (nc, 1)), np.tile(cref, (nc, 1, 1))
+    c, lo_x, hi_x = _problem_vectors(data, x0, ref)
+    b = x0.shape[0]
+    out = solve_batch(data, T, base_of(ncold), c, prob.u_min, prob.u_max, lo_x, hi_x, np.zeros((b, H, nu)),
+                      np.zeros((b, H, nu)), np.zeros((b, H, nx)), np.zeros(b, dtype=int), np.zeros(b, dtype=bool))
+    for k in range(nc):
+        sl = slice(k * ncold, (k + 1) * ncold)
+        it = out.iterations[sl][~out.accepted[sl]]
+        its[k] += list(it)
+        ok[k] &= bool(np.all(out.status[sl] == 0))
+        answers[k].append(np.clip(out.x[sl], prob.u_min, prob.u_max))
+    # flights from hover, warm
+    b = nc * nfl
+    x = np.zeros((b, nx))
+    ref = np.tile(fref, (nc, 1, 1))
+    X, Yu, Yx = np.zeros((b, H, nu)), np.zeros((b, H, nu)), np.zeros((b, H, nx))
+    level, warm = np.zeros(b, dtype=int), np.zeros(b, dtype=bool)
+    for step in range(FLIGHT_STEPS):
+        if step:
+            X, Yu, Yx = _shift_b(X, Yu, Yx)
+        c, lo_x, hi_x = _problem_vectors(data, x, ref)
+        out = solve_batch(data, T, base_of(nfl), c, prob.u_min, prob.u_max, lo_x, hi_x, X, Yu, Yx, level, warm)
+        X, Yu, Yx, level, warm = out.x, out.y_u, out.y_x, out.level, np.ones(b, dtype=bool)
+        U = np.clip(out.x, prob.u_min, prob.u_max)
+        for k in range(nc):
+            sl = slice(k * nfl, (k + 1) * nfl)
+            its[k] += list(out.iterations[sl][~out.accepted[sl]])
+            ok[k] &= bool(np.all(out.status[sl] == 0))
+            answers[k].append(U[sl])
+        x = x @ prob.A.T + U[:, 0] @ prob.B.T
+    return its, ok, [np.concatenate(a) for a in answers]
 
 
 def choose_rho(qp: CondensedQP, base: AdmmSettings, samples: int = 12, seed: int = 2,
                accuracy: float = ACCURACY_TARGET) -> RhoChoice:
-    """Grid search over the base (ρ_input, ρ_state) of the ladder: among the candidates whose
-    answers stay within ``accuracy`` of the exact optimum on every QP of :func:`tuning_set`,
-    the one with the fewest iterations in the worst case (the number the flight computer's
-    period has to hold), then the fewest on average.  (Steps whose unconstrained optimum is
-    feasible take the exact shortcut and do not count.)  A candidate is dropped as soon as one
-    QP needs more iterations than the best worst case so far."""
-    seqs = tuning_set(qp, samples, seed)
-    active_count = sum(a for seq in seqs for *_, a in seq)
+    """Coordinate search over the base (ρ_input, ρ_state) of the ladder, every candidate run on
+    the QPs of :func:`tuning_set` by the solver's own numpy twin (codegen.admm_batch, a round's
+    candidates in one batch): first every ρ_input of RHO_INPUT_GRID at the middle ρ_state, then
+    every ρ_state of RHO_STATE_GRID at the best ρ_input.  Among the candidates that end every QP
+    solved within TUNING_CAP iterations (and, for a solver without the polish, within ``accuracy``
+    N of the polished double answer), the one with the fewest iterations in the worst case (the
+    number the flight computer's period has to hold), then the fewest on average.  Solves that
+    take the exact unconstrained shortcut do not count."""
+    prob = qp.prob
+    seqs = tuning_set(prob, samples, seed)
+    cap = min(base.max_iter, TUNING_CAP)
+    exact = None
+    if base.polish is None:      # eq (33) ends the solve: each candidate's error against the polished answer
+        exact_settings = replace(base, polish=polish_settings(prob, True), eps_abs=1e-3, eps_rel=1e-3,
+                                 rho_input=RHO_INPUT_GRID[len(RHO_INPUT_GRID) // 2],
+                                 rho_state=RHO_STATE_GRID[(len(RHO_STATE_GRID) - 1) // 2])
+        exact = run_tuning_set([build_admm_data(prob, exact_settings)], prob, seqs, TUNING_CAP)[2][0]
+    scores: dict[tuple[float, float], tuple] = {}
+    active_count = 0
+
+    def evaluate(cands):
+        nonlocal active_count
+        cands = [cd for cd in cands if cd not in scores]
+        if not cands:
+            return
+        datas = [build_admm_data(prob, replace(base, rho_input=ru, rho_state=rx)) for ru, rx in cands]
+        its, ok, answers = run_tuning_set(datas, prob, seqs, cap)
+        active_count = len(its[0])
+        for k, (ru, rx) in enumerate(cands):
+            err = 0.0 if exact is None else float(np.abs(answers[k] - exact).max())
+            scores[(ru, rx)] = (not ok[k] or not its[k], err > accuracy, max(its[k], default=0),
+                                float(np.mean(its[k])) if its[k] else 0.0, err, ru, rx)
+
+    def best_of(cands):
+        return min((scores[cd] for cd in cands), key=lambda sc: sc[:4])
+    mid = RHO_STATE_GRID[(len(RHO_STATE_GRID) - 1) // 2]
+    first = [(ru, mid) for ru in RHO_INPUT_GRID]
+    evaluate(first)
     if not active_count:
         return RhoChoice(base.rho_input, base.rho_state, 0, 0.0, 0,
                          ("no sampled QP had an active bound: rho left at its default",))
-    best = None        # (inaccurate, worst, mean, err, ru, rx)
-    for ru in RHO_INPUT_GRID:
-        for rx in RHO_STATE_GRID:
-            budget = base.max_iter if best is None or best[0] else best[1]
-            out = _evaluate(qp, replace(base, rho_input=ru, rho_state=rx), seqs, budget)
-            if out is None:
-                continue
-            its, err = out
-            cand = (err > accuracy, max(its), float(np.mean(its)), err, ru, rx)
-            if best is None or cand[:3] < best[:3]:
-                best = cand
-    if best is None:          # nothing converged within the cap
+    ru_best = best_of(first)[5]
+    evaluate([(ru_best, rx) for rx in RHO_STATE_GRID])
+    best = best_of(list(scores))
+    if best[0]:          # nothing converged within the cap
         return RhoChoice(base.rho_input, base.rho_state, base.max_iter, float(base.max_iter), active_count,
-                         ("no candidate converged on every tuning QP within the cap: rho left at its default",))
+                         ("no candidate solved every tuning QP within the cap: rho left at its default",))
+    best = best[1:]
     inaccurate, worst, mean, err, ru, rx = best
-    cold = sum(len(seq) == 1 for seq in seqs)
-    note = (f"chosen at generation by a grid search ({len(RHO_INPUT_GRID)}x{len(RHO_STATE_GRID)} base values,",
+    cold = int(seqs[0][0].shape[0])
+    note = (f"chosen at generation by a coordinate search ({len(scores)} of {len(RHO_INPUT_GRID)}x{len(RHO_STATE_GRID)} base values,",
             f"ladder x10^(-{base.rho_levels // 2}..{base.rho_levels // 2}), adapted every {base.adapt_interval} iterations)",
             f"for the fewest iterations in the worst case, then on average, over {active_count} QPs with an",
-            f"active bound: {cold} cold from the check distribution and {active_count - cold} warm steps of",
-            f"{len(seqs) - cold} flights from hover to its references (seed {seed}, eps_abs {base.eps_abs:g},",
-            f"eps_rel {base.eps_rel:g}): worst {worst} iterations, mean {mean:.1f}, worst error {err:.1e} N",
-            ("against the exact optimum (no candidate met the target " if inaccurate
-             else "against the exact optimum (target ") + f"{accuracy:g} N)."
-            if np.isfinite(accuracy) else
-            "at eq (33) alone (no accuracy target: with the polish a solve is accepted only after its KKT check).")
+            f"active bound, solved by the solver's own numpy twin: of {cold} cold states of the check",
+            f"distribution (seed {seed}) and {FLIGHT_STEPS} warm steps of {seqs[1][0].shape[0]} flights from hover to",
+            f"references drawn with seed {seed + 1} (eps_abs {base.eps_abs:g}, eps_rel {base.eps_rel:g}):",
+            f"worst {worst} iterations, mean {mean:.1f}" + (
+                ", every answer checked by the polish (accuracy does not depend on rho)." if base.polish is not None else
+                (f", worst error {err:.1e} N against the polished double answer "
+                 + ("(no candidate met the target " if inaccurate else "(target ") + f"{accuracy:g} N).")))
     return RhoChoice(ru, rx, int(worst), mean, active_count, note)
 
 
@@ -294,14 +268,40 @@ class SoftWeightChoice:
     note: tuple[str, ...]
 
 
+MULTIPLIER_CAP = 300        # iterations of the twin per sampled state; the rest go to DAQP
+DAQP_MAX_HORIZON = 50       # up to here DAQP (dense, O(H^3) a QP: 0.9 ms at H = 20) is the faster
+#                             oracle; above it the batched twin (O(H): 48 ms against 72 ms at H = 100)
+
+
 def _state_multipliers(qp: CondensedQP, exact: "ExactQp", samples: int, seed: int, state_range: float) -> list[float]:
-    n = qp.prob.n
-    out = []
-    for inst in sample_instances(qp.prob, samples, seed, state_range=state_range):
-        sol = exact(*qp.vectors(inst.x0, inst.ref))
-        if sol is not None:
-            out.append(float(np.abs(sol[1][n:]).max()))
-    return out
+    """max |state multiplier| of the hard QP's optimum for every feasible sampled state.  The
+    polished double twin (batch, linear in H) solves them with the state rows made hard (w huge):
+    its checked answer carries the exact multipliers; a state it does not solve within
+    MULTIPLIER_CAP iterations (near the edge of feasibility, or infeasible) goes to DAQP."""
+    prob = qp.prob
+    insts = sample_instances(prob, samples, seed, state_range=state_range)
+    if prob.horizon <= DAQP_MAX_HORIZON:
+        sols = [exact(*qp.vectors(i.x0, i.ref)) for i in insts]
+        return [float(np.abs(sol[1][prob.n:]).max()) for sol in sols if sol is not None]
+    settings = AdmmSettings(rho_input=0.1, rho_state=30.0, eps_abs=1e-3, eps_rel=1e-3, max_iter=MULTIPLIER_CAP,
+                            soft_weight=1e12, polish=polish_settings(prob, True))
+    data = build_admm_data(prob, settings)
+    x0 = np.array([i.x0 for i in insts])
+    ref = np.array([i.ref for i in insts])
+    c, lo_x, hi_x = _problem_vectors(data, x0, ref)
+    b, H = len(insts), prob.horizon
+    out = solve_batch(data, tables_of([data]), np.zeros(b, dtype=int), c, prob.u_min, prob.u_max, lo_x, hi_x,
+                      np.zeros((b, H, prob.nu)), np.zeros((b, H, prob.nu)), np.zeros((b, H, prob.nx)),
+                      np.zeros(b, dtype=int), np.zeros(b, dtype=bool))
+    mult = []
+    for k, inst in enumerate(insts):
+        if out.status[k] == 0:
+            mult.append(float(np.abs(out.y_x[k]).max()))
+        else:
+            sol = exact(*qp.vectors(inst.x0, inst.ref))
+            if sol is not None:
+                mult.append(float(np.abs(sol[1][prob.n:]).max()))
+    return mult
 
 
 def choose_soft_weight(qp: CondensedQP, samples: int = SOFT_WEIGHT_SAMPLES, seed: int = SOFT_WEIGHT_SEED,

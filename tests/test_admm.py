@@ -6,7 +6,7 @@ import pytest
 
 from codegen.admm import (AdmmReference, AdmmSettings, SOLVED, adapt_level, build_admm_data, gamma_transpose,
                           gamma_times, rho_ladder, riccati_solve)
-from codegen.tune import QpInstance, admm_dense, ladder_inverses, row_rho, sample_instances
+from codegen.tune import QpInstance, row_rho, sample_instances
 from firmware_sim.sil.loop import OsqpOracle
 
 SETTINGS = AdmmSettings(rho_input=0.1, rho_state=30.0, eps_abs=1e-5, eps_rel=1e-6, max_iter=1000, soft_weight=1000.0)
@@ -87,33 +87,36 @@ def test_tight_tolerance_converges_to_the_nominal_qp(qp, prob):
     assert np.abs(res.U - prob.u_trim - U_star).max() < 1e-7
 
 
-def test_dense_twin_follows_the_reference(qp, prob):
-    """The dense ADMM used offline for tuning takes the same steps as the Riccati reference: the
-    same iteration count and final rho level, and the same primal and dual iterates to 1e-3 of the
-    stopping tolerance eps_abs.  Both run the same double arithmetic in another order, so they
-    agree to rounding; a step that differs (a sign, a factor, a missed rho switch) moves the
-    iterates by far more than the tolerance within an iteration or two."""
-    s = replace(SETTINGS, unconstrained_shortcut=False)
-    ref = AdmmReference(build_admm_data(prob, s))
-    Kinvs = ladder_inverses(qp, s)
-    tol = 1e-3 * s.eps_abs
-    lo, hi = np.tile(prob.u_min, prob.horizon), np.tile(prob.u_max, prob.horizon)
-    iterated, state_duals = 0, 0.0
-    # three check QPs (input bounds active) and a state beyond its bounds (soft state rows active)
+def test_batch_equals_the_twin_sample_by_sample(qp, prob):
+    """The generator's tuning solves many QPs and rho candidates in one batch (codegen.admm_batch);
+    the twin of the C is the batch of one.  A batch mixing two candidates, cold check states and a
+    state beyond its bounds gives every sample the twin's own status, iteration count, rho level and
+    answer (to rounding: the same double arithmetic in another order)."""
+    from codegen.admm_batch import solve_batch, tables_of
+    from codegen.polish import polish_settings
+    from codegen.tune import _problem_vectors
+    base = replace(SETTINGS, eps_abs=1e-3, eps_rel=1e-3, polish=polish_settings(prob, True))
+    datas = [build_admm_data(prob, base), build_admm_data(prob, replace(base, rho_input=0.03, rho_state=300.0))]
     beyond = QpInstance(x0=1.5 * prob.x_max, ref=np.zeros((prob.horizon, prob.nx)))
-    for inst in sample_instances(prob, 3, seed=5) + [beyond]:
-        q, l, u = qp.vectors(inst.x0, inst.ref)
-        x, it, ok, y, level = admm_dense(qp, s, q, l, u, Kinvs)
-        ref.reset()
-        res = ref.solve(inst.x0 + prob.x_trim, inst.ref + prob.x_trim)
-        assert ok and res.status == SOLVED and res.iterations == it and ref.level == level
-        iterated += it
-        assert np.abs(np.clip(x, lo, hi) - (res.U - prob.u_trim).ravel()).max() < tol
-        y_ref = np.concatenate([ref.y_u.ravel(), ref.y_x.ravel()])
-        assert np.abs(y - y_ref).max() < tol * max(1.0, np.abs(y).max())
-        state_duals = max(state_duals, np.abs(ref.y_x).max())
-    assert iterated > 3 * s.adapt_interval        # long enough that rho adaptation took part
-    assert state_duals > 1.0                      # the state rows' duals were compared too
+    insts = sample_instances(prob, 4, seed=5) + [beyond]
+    H, nu, nx = prob.horizon, prob.nu, prob.nx
+    x0 = np.array([i.x0 for i in insts] * 2)
+    ref = np.array([i.ref for i in insts] * 2)
+    b = x0.shape[0]
+    c, lo_x, hi_x = _problem_vectors(datas[0], x0, ref)
+    base_rows = np.repeat([0, base.rho_levels], len(insts))
+    out = solve_batch(datas[0], tables_of(datas), base_rows, c, prob.u_min, prob.u_max, lo_x, hi_x,
+                      np.zeros((b, H, nu)), np.zeros((b, H, nu)), np.zeros((b, H, nx)),
+                      np.zeros(b, dtype=int), np.zeros(b, dtype=bool))
+    iterated = 0
+    for k in range(b):
+        ref_solver = AdmmReference(datas[k // len(insts)])
+        res = ref_solver.solve(x0[k] + prob.x_trim, ref[k] + prob.x_trim)
+        assert out.status[k] == res.status and out.iterations[k] == res.iterations
+        assert out.level[k] == ref_solver.level
+        assert np.abs(np.clip(out.x[k], prob.u_min, prob.u_max) + prob.u_trim - res.U).max() < 1e-10
+        iterated += res.iterations
+    assert iterated > 2 * base.adapt_interval        # long enough that rho adaptation took part
 
 
 def test_soft_state_bounds_keep_an_infeasible_state_solvable(prob):
