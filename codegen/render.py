@@ -23,7 +23,7 @@ from .budget import IterationCap, iteration_cap
 from .condense import MpcProblem, condense, problem_from_config
 from .robot import ConfigError, RobotConfig
 from .targets import Target, check_horizon, get_target
-from .tune import ACCURACY_TARGET, choose_rho, choose_soft_weight
+from .tune import ACCURACY_TARGET, choose_rho, choose_soft_weight, tuning_batch_size
 from .offset_step import offset_arrays, offset_document, offset_for_config, offset_note, settings_from_file
 from .output import check_out_dir, write_files
 from .problem_file import problem_document, problem_name
@@ -234,7 +234,10 @@ def generator_memory_estimate(prob: MpcProblem, levels: int = 5) -> int:
     m = n + nxh
     held = nxh * n + nxh * nxh + n * n + m * n
     transient = max(n * n + n * nxh, 2 * n * n + 2.5 * (n * n + m * n), levels * n * n + m * n + 2 * n * n)
-    return int(8 * (1.5 * (held + transient) + 100 * m))
+    # the batched twin of the rho tuning: per sample and stage about 33 (nx + nu) doubles of iterates,
+    # bounds and the polish's factorisation (measured: 11.8 MB at H = 20, 56 MB at H = 80); 40 here
+    batch = tuning_batch_size() * 40 * (prob.nx + prob.nu) * prob.horizon
+    return int(8 * (1.5 * (held + transient) + 100 * m + batch))
 
 
 def _check_fit(prob: MpcProblem, target: Target, double: bool, levels: int, source: str = "") -> None:

@@ -188,6 +188,11 @@ def run_tuning_set(datas: list[AdmmData], prob: MpcProblem, seqs, cap: int):
     return its, ok, [np.concatenate(a) for a in answers]
 
 
+def tuning_batch_size(samples: int = 12) -> int:
+    """The largest batch :func:`choose_rho` solves at once: a round's candidates × the cold QPs."""
+    return max(len(RHO_INPUT_GRID), len(RHO_STATE_GRID)) * 4 * samples
+
+
 def choose_rho(qp: CondensedQP, base: AdmmSettings, samples: int = 12, seed: int = 2,
                accuracy: float = ACCURACY_TARGET) -> RhoChoice:
     """Coordinate search over the base (ρ_input, ρ_state) of the ladder, every candidate run on

@@ -12,7 +12,12 @@ from codegen.offset_step import StepTwin, bls_hessian, settings_from_file
 from codegen.render import GenerateOptions, generate
 from firmware_sim.sil.build import CompiledSolver
 
-TOL = 1e-10      # the solver twin's promise (tests/test_c_solver.py), in N over a flight
+# In N over a flight.  The ADMM iterates agree to 1e-10 (tests/test_c_solver.py); a polished answer
+# is the exact optimum of an ill-conditioned equality-constrained LQ problem (the terminal weight
+# over the input weight is ~1e8), computed by the C's LDL' and numpy's LU in other orders: both
+# meet the polish's check (1e-9 of the bound range, 8e-8 N), measured 2.7e-8 N apart, and the
+# estimator carries that difference along the flight.
+TOL = 1e-6
 
 
 def _enabled(config, **changes):

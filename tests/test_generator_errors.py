@@ -105,7 +105,7 @@ CASES = [
      ["pruning_robot.toml: mpc.horizon: horizon 20000 above the maximum 1000 of target host",
       "codegen/targets.toml max_horizon"]),
     ("generation_needs_too_much_memory", None, ["--horizon", "900"],
-     ["pruning_robot.toml: mpc.horizon: horizon 900 too large to generate: the generator would need about 4.7 GiB",
+     ["pruning_robot.toml: mpc.horizon: horizon 900 too large to generate: the generator would need about 5.4 GiB",
       "the limit is 4 GiB"]),
     ("weights_overflow_float32", edited(terminal_weight="[1e27, 1e27, 1e27, 1.0, 1.0, 1.0]"), ["--float", "float"],
      ["bad.toml", "mpc.terminal_weight", "too large for a float solver", "--float double"]),
