@@ -110,6 +110,7 @@ def test_draws_of_the_shipped_campaign_follow_its_file():
     ("[pass]\nmax_iterations = \"many\"\n", "expected \"cap\" or an integer"),
     ("[flight]\nseconds = 0.5\n", "more than 1 s"),
     ("[weather]\nrain = 1\n", "unknown table [weather]"),
+    ("[pass]\nbeyond_authority_s = 0\n", "beyond_authority_s must be positive"),
 ])
 def test_bad_campaign_file_is_one_line(tmp_path, text, message):
     path = tmp_path / "bad.toml"
@@ -248,6 +249,69 @@ def test_local_campaign_outputs(local_campaign, campaign_toml):
     assert not list(out.parent.glob(".c20.*"))              # no staging folder left behind
     log = (out / "samples.jsonl").read_text().splitlines()
     assert len(log) == 21 and json.loads(log[0])["identity"]["seed"] == SEED
+
+
+def _lp_seconds_beyond(robot, scen, params, steps: int) -> float:
+    """Time the flight's needed torque is unreachable, recomputed step by step without
+    torque_authority: ω = W(η) η̇ from codegen.model, ω̇ by finite differences of it, the drawn
+    plant's inertia, and one LP per step over the commanded rotor forces (the drawn thrust scales
+    and mass, lift carrying the weight, boosters cancelling)."""
+    from scipy.optimize import linprog  # noqa: PLC0415
+
+    from codegen.model import euler_rate_matrix, rotor_torque_map  # noqa: PLC0415
+    J = np.asarray(robot.inertia) * [params[f"inertia_scale_{a}"] for a in "xyz"]
+    s = np.array([params[f"thrust_scale_{i}"] for i in range(1, 7)])
+    lo = [robot.lift_force[0]] * 4 + [robot.booster_force[0]] * 2
+    hi = [robot.lift_force[1]] * 4 + [robot.booster_force[1]] * 2
+    weight = robot.mass * params["mass_scale"] * robot.gravity
+
+    def omega(t):
+        r = scen.reference.at([t])[0]
+        return euler_rate_matrix(r[:3]) @ r[3:]
+    beyond, h = 0, 1e-5
+    for k in range(steps):
+        t = k * 0.01
+        w, wd = omega(t), (omega(t + h) - omega(t - h)) / (2 * h)
+        tau = J * wd + np.cross(w, J * w) - scen.disturbance(t, np.zeros(12))[0]
+        A_eq = np.vstack([rotor_torque_map(robot) * s, np.r_[s[:4], 0, 0], np.r_[0, 0, 0, 0, s[4:]]])
+        res = linprog(np.zeros(6), A_eq=A_eq, b_eq=np.r_[tau, weight, 0.0], bounds=list(zip(lo, hi)), method="highs")
+        beyond += res.status == 2
+    return beyond * 0.01
+
+
+def test_controller_failures_and_authority_recounted(local_campaign, config):
+    """campaign.json's controller failure rate and outcome table recounted from the rows; each
+    row's classification follows its beyond_authority_s and [pass] beyond_authority_s; for a few
+    samples the time beyond is recomputed by an LP per step (±1 step: a torque on a face)."""
+    out, doc = local_campaign
+    rows, agg = doc["samples"], doc["aggregate"]
+    n = len(rows)
+    within = [r for r in rows if not r["passed"] and not r["physically_impossible"]]
+    beyond = [r for r in rows if not r["passed"] and r["physically_impossible"]]
+    assert agg["controller_failure_rate"] == len(within) / n
+    o = agg["outcomes"]
+    assert (o["failed_within_authority"]["count"], o["failed_beyond_authority"]["count"], o["passed"]["count"]) == \
+        (len(within), len(beyond), sum(r["passed"] for r in rows))
+    assert beyond, "the test campaign's sideways saw asks for more yaw torque than the rotors have"
+    for r in rows:
+        assert r["physically_impossible"] == (r["beyond_authority_s"] >= 0.2 - 1e-9)
+        assert (r["beyond_authority_s"] > 0) == (r["authority_excess_nm"] > 0)
+    assert agg["pass_rate_by_delay"] == {"0": {"samples": n, "passed": agg["passed"], "pass_rate": agg["pass_rate"],
+                                                "pass_rate_ci95": agg["pass_rate_ci95"],
+                                                "controller_failures": len(within),
+                                                "controller_failure_rate": agg["controller_failure_rate"]}}
+    plan = draws.make_plan(load_campaign(campaign_spec.default_campaign_path()), SEED, float(SECONDS))
+    plan = draws.Plan(**{**plan.__dict__, "spec": parse_campaign(doc["campaign"])})
+    partly = [r for r in rows if 0 < r["beyond_authority_s"] < 1.0]     # beyond for a part of the flight only
+    assert partly
+    for r in [min(beyond, key=lambda r: r["beyond_authority_s"]), partly[0]] + within[:1]:
+        scen, _ = draws.sample_flight(plan, r["index"], r["params"])
+        lp = _lp_seconds_beyond(config.robot, scen, r["params"], 250)
+        assert abs(lp - r["beyond_authority_s"]) <= 0.01 + 1e-9, (r["index"], lp, r["beyond_authority_s"])
+    md = (out / "campaign.md").read_text()
+    assert f"**Controller failure rate {len(within) / n:.3f}**" in md
+    assert f"| failed beyond authority (physically impossible) | {len(beyond)} | {len(beyond) / n:.3f} |" in md
+    assert f"| 0 | {n} | {agg['passed']} | {agg['pass_rate']:.3f} |" in md
 
 
 def test_replay_gives_the_same_metrics(local_campaign, tmp_path, capsys):

@@ -10,27 +10,29 @@ from firmware_sim.sil.torque_authority import (authority_polytope, axis_authorit
                                                time_beyond_authority)
 
 
-def _reachable(robot, tau, scale=None):
-    """Is τ = T f for some rotor forces in the box that hold hover?  (an LP, the oracle)"""
-    T = rotor_torque_map(robot) * (np.ones(6) if scale is None else scale)
+def _reachable(robot, tau, scale=None, mass_scale=1.0):
+    """Is τ the torque of some commanded rotor forces f in the box that hold hover, when rotor i
+    delivers scale_i f_i?  (an LP in the commands, the oracle)"""
+    s = np.ones(6) if scale is None else scale
+    Ts = rotor_torque_map(robot) * s
     lo, hi = rotor_bounds(robot)
-    A_eq = np.vstack([T, [1, 1, 1, 1, 0, 0], [0, 0, 0, 0, 1, 1]])
-    b_eq = np.concatenate([tau, [robot.mass * robot.gravity, 0.0]])
+    A_eq = np.vstack([Ts, np.array([1, 1, 1, 1, 0, 0]) * s, np.array([0, 0, 0, 0, 1, 1]) * s])
+    b_eq = np.concatenate([tau, [robot.mass * mass_scale * robot.gravity, 0.0]])
     return linprog(np.zeros(6), A_eq=A_eq, b_eq=b_eq, bounds=list(zip(lo, hi)), method="highs").status == 0
 
 
 def test_polytope_membership_agrees_with_the_lp():
     robot = load_robot(None).robot
     rng = np.random.default_rng(5)
-    for scale in (None, rng.uniform(0.9, 1.1, 6)):
-        poly = authority_polytope(robot, scale)
+    for scale, mass_scale in ((None, 1.0), (rng.uniform(0.9, 1.1, 6), 1.08), (rng.uniform(0.9, 1.1, 6), 0.93)):
+        poly = authority_polytope(robot, scale, mass_scale)
         span = np.abs(poly.vertices).max(axis=0)
         checked = 0
         for tau in rng.uniform(-1.2, 1.2, (400, 3)) * span:
             e = poly.excess(tau)
             if abs(e) < 1e-6 * span.max():     # on the boundary: either answer is right
                 continue
-            assert (e <= 0) == _reachable(robot, tau, scale)
+            assert (e <= 0) == _reachable(robot, tau, scale, mass_scale)
             checked += 1
         assert checked > 350
 

@@ -93,6 +93,40 @@ def envelopes(series: np.ndarray, interval_s: float) -> dict:
     return env
 
 
+def _rate(count: int, n: int) -> dict:
+    lo, hi = wilson_interval(count, n)
+    return {"count": int(count), "rate": count / n if n else 0.0, "ci95": [lo, hi]}
+
+
+def outcomes(rows: list[dict]) -> dict:
+    """Every sample in one of three classes: passed, failed while the torque it needed stayed
+    within the rotors' authority (the controller's failure), failed beyond it (physically
+    impossible); counts, rates over all samples and Wilson intervals.  Also the samples that
+    passed although their need left the authority that long (the pass criteria forgave it)."""
+    n = len(rows)
+    passed = sum(bool(r["passed"]) for r in rows)
+    beyond = sum(bool(not r["passed"] and r["physically_impossible"]) for r in rows)
+    return {"samples": n,
+            "passed": _rate(passed, n),
+            "failed_within_authority": _rate(n - passed - beyond, n),
+            "failed_beyond_authority": _rate(beyond, n),
+            "passed_beyond_authority": sum(bool(r["passed"] and r["physically_impossible"]) for r in rows)}
+
+
+def pass_rate_by_delay(rows: list[dict]) -> dict:
+    """{drawn delay (steps, as a string): samples, passed, pass rate and its Wilson interval, and
+    the controller failures among them} for every delay the campaign drew."""
+    out = {}
+    for d in sorted({int(r["params"]["delay_steps"]) for r in rows}):
+        group = [r for r in rows if int(r["params"]["delay_steps"]) == d]
+        o = outcomes(group)
+        out[str(d)] = {"samples": len(group), "passed": o["passed"]["count"], "pass_rate": o["passed"]["rate"],
+                       "pass_rate_ci95": o["passed"]["ci95"],
+                       "controller_failures": o["failed_within_authority"]["count"],
+                       "controller_failure_rate": o["failed_within_authority"]["rate"]}
+    return out
+
+
 def aggregate(rows: list[dict], spec: CampaignSpec, series: np.ndarray, worst_count: int = 5) -> dict:
     n = len(rows)
     passed = sum(r["passed"] for r in rows)
@@ -120,12 +154,17 @@ def aggregate(rows: list[dict], spec: CampaignSpec, series: np.ndarray, worst_co
             reasons[f] = reasons.get(f, 0) + 1
         for k, v in r["metrics"]["status_counts"].items():
             statuses[k] = statuses.get(k, 0) + v
+    classes = outcomes(rows)
     return {
         "samples": n,
         "passed": int(passed),
         "pass_rate": passed / n if n else 0.0,
         "pass_rate_ci95": [lo, hi],
         "pass_rate_ci95_method": "Wilson score interval",
+        "controller_failure_rate": classes["failed_within_authority"]["rate"],
+        "controller_failure_rate_ci95": classes["failed_within_authority"]["ci95"],
+        "outcomes": {**classes, "beyond_authority_s": spec.beyond_authority_s},
+        "pass_rate_by_delay": pass_rate_by_delay(rows),
         "diverged": sum(bool(r["metrics"]["diverged"]) for r in rows),
         "failure_counts": dict(sorted(reasons.items())),
         "failed_indices": [r["index"] for r in rows if not r["passed"]],

@@ -41,6 +41,9 @@ def campaign_markdown(doc: dict, figures: list[str]) -> str:
         + ("the iteration cap" if spec.max_iterations is None else f"{spec.max_iterations} iterations")
         + f" ({doc['controller']['max_iter']}).",
         "",
+    ]
+    lines += _physics_section(agg) + _delay_section(agg)
+    lines += [
         "## What varied",
         "",
         "| parameter | drawn |",
@@ -74,3 +77,37 @@ def campaign_markdown(doc: dict, figures: list[str]) -> str:
     if figures:
         lines += ["## Figures", ""] + [f"![{Path(f).stem}]({f})" for f in figures] + [""]
     return "\n".join(lines)
+
+
+def _physics_section(agg: dict) -> list[str]:
+    o = agg["outcomes"]
+    rows = [("failed within authority (controller failure)", o["failed_within_authority"]),
+            ("failed beyond authority (physically impossible)", o["failed_beyond_authority"]),
+            ("passed", o["passed"])]
+    lines = ["## What physics allows", "",
+             "For every sample, the rotor torque its reference and disturbances needed at each control step "
+             "(J ω̇ + ω × Jω − τ_ext on the drawn plant's inertia, the reference's own motion, the pulse and the "
+             "saw's r × F) is tested against the torques the drawn plant's rotors can give while hovering, all three "
+             f"axes at once (the authority polytope). A failed sample whose need lay outside for {o['beyond_authority_s']:g} s "
+             "or more in total asked for what no controller could give; the others are the controller's failures.", "",
+             "| outcome | samples | rate | 95 % CI |", "| --- | --- | --- | --- |"]
+    lines += [f"| {name} | {c['count']} | {c['rate']:.3f} | [{c['ci95'][0]:.3f}, {c['ci95'][1]:.3f}] |"
+              for name, c in rows]
+    lines += ["", f"**Controller failure rate {agg['controller_failure_rate']:.3f}** (failed within authority, over "
+              f"all {o['samples']} samples)."
+              + (f" {o['passed_beyond_authority']} samples passed although their need left the authority that long."
+                 if o["passed_beyond_authority"] else ""), ""]
+    return lines
+
+
+def _delay_section(agg: dict) -> list[str]:
+    by = agg["pass_rate_by_delay"]
+    lines = ["## Pass rate per drawn measurement delay", "",
+             "The controller is generated once with the robot file's nominal delay; the plant's true delay is drawn "
+             "per sample.", "",
+             "| delay (steps) | samples | passed | pass rate | 95 % CI | controller failures |",
+             "| --- | --- | --- | --- | --- | --- |"]
+    lines += [f"| {d} | {v['samples']} | {v['passed']} | {v['pass_rate']:.3f} | "
+              f"[{v['pass_rate_ci95'][0]:.3f}, {v['pass_rate_ci95'][1]:.3f}] | "
+              f"{v['controller_failures']} ({v['controller_failure_rate']:.3f}) |" for d, v in by.items()]
+    return lines + [""]

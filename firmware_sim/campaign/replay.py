@@ -64,7 +64,8 @@ def replay(args: argparse.Namespace) -> int:
                             f"(sources sha256 {controller.sha256[:16]}, the campaign flew {rec['sources_sha256'][:16]})")
     row, _, full = fly(controller, plan, args.sample, cross_check=not args.no_osqp)
     stored = rows[args.sample]
-    same = json.loads(json.dumps(row["metrics"])) == stored["metrics"] and row["params"] == stored["params"]
+    keys = ("params", "metrics", "passed", "beyond_authority_s", "authority_excess_nm", "physically_impossible")
+    same = json.loads(json.dumps({k: row[k] for k in keys})) == {k: stored.get(k) for k in keys}
     out = dict(row["metrics"])
     out.update({k: full[k] for k in TIMING_KEYS if k.endswith("_us") or k == "flight_s"})
     out["osqp_max_abs_diff"] = full["osqp_max_abs_diff"]
@@ -72,11 +73,15 @@ def replay(args: argparse.Namespace) -> int:
     out["osqp_status_counts"] = {k: v for k, v in full["status_counts"].items() if k.startswith("osqp_")}
     out["campaign"] = {"file": str(args.campaign), "seed": doc["seed"], "index": args.sample,
                        "params": row["params"], "passed": row["passed"], "failures": row["failures"],
+                       **{k: row[k] for k in keys[3:]},
                        "matches_campaign": same}
     write_json(args.json, out)
     r = row["metrics"]["rms_error_deg"]
     osqp = out["osqp_max_abs_diff"]
-    print(f"sample {args.sample}: {'passed' if row['passed'] else 'FAILED ' + ','.join(row['failures'])}; "
+    beyond = (f" (needed torque beyond the rotors' authority for {row['beyond_authority_s']:g} s"
+              + (": physically impossible)" if row["physically_impossible"] else ")")
+              if row["beyond_authority_s"] else "")
+    print(f"sample {args.sample}: {'passed' if row['passed'] else 'FAILED ' + ','.join(row['failures'])}{beyond}; "
           f"RMS error roll/pitch/yaw {_fmt(r['roll'])}/{_fmt(r['pitch'])}/{_fmt(r['yaw'])} deg, iterations max "
           f"{row['metrics']['iterations']['max']}, OSQP diff {'n/a' if osqp is None else f'{osqp:.2e}'} N; "
           + ("identical to the campaign's row" if same else "DIFFERS from the campaign's row"))

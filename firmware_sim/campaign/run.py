@@ -128,6 +128,8 @@ def summary_line(doc: dict, out: Path) -> str:
     flown = (f"flew {run['flown']} in {run['flights_s']:.1f} s ({run['samples_per_s']:.2f} samples/s) on "
              f"{run['workers']} worker(s)" if run["flown"] else "flew none")
     kept = f", {run['from_log']} from the log" if run["from_log"] else ""
+    delays = ", ".join(f"delay {d}: {v['pass_rate']:.3f}" for d, v in agg["pass_rate_by_delay"].items())
     return (f"campaign: {agg['samples']} flights ({flown}{kept}): pass rate {agg['pass_rate']:.3f} "
-            f"({agg['passed']}/{agg['samples']}, 95% CI {lo:.3f}-{hi:.3f}), {agg['diverged']} diverged; "
+            f"({agg['passed']}/{agg['samples']}, 95% CI {lo:.3f}-{hi:.3f}; {delays}), {agg['diverged']} diverged; "
+            f"controller failure rate {agg['controller_failure_rate']:.3f} (failed within the rotors' authority); "
             f"wrote {out}/campaign.json, campaign.md and figures")

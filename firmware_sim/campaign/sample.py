@@ -25,6 +25,9 @@ class CampaignError(RuntimeError):
 # What a campaign row never holds: wall-clock times (machine-dependent) and the OSQP cross-check's
 # fields (campaigns skip it).  The rows stay deterministic: a function of (seed, index) alone.
 TIMING_KEYS = ("flight_s", *WALL_CLOCK_US, "osqp_max_abs_diff", "osqp_compared_steps")
+# A needed torque counts as beyond the rotors' authority when it lies this far outside (N m):
+# the polytope's faces are exact to float rounding (~1e-12 of their ~80 N m offsets).
+AUTHORITY_MARGIN_NM = 1e-9
 
 
 def deterministic_metrics(m: dict) -> dict:
@@ -147,8 +150,34 @@ def fly(controller: NominalController, plan: Plan, index: int, cross_check: bool
     window = max(1, int(round(plan.spec.series_interval_s / ts)))
     series = error_series(traj, int(round(plan.seconds / ts)), window)
     row = {"index": int(index), "params": params, "metrics": m, "passed": passed, "failures": failures,
-           "rms_over_threshold": worst}
+           "rms_over_threshold": worst, **authority(controller, scen, plan)}
     return row, series, full
+
+
+def authority(controller: NominalController, scen, plan: Plan) -> dict:
+    """Did the flight ask for more torque than its rotors have?  The torque its reference and
+    disturbances needed at each control step of the whole flight (on the drawn plant's inertia;
+    firmware_sim.sil.torque_authority.flight_needed_torque), against the authority polytope of the
+    drawn plant's rotors (thrust and mass scales), all three axes at once:
+
+    - ``beyond_authority_s``: cumulative time outside the polytope, s
+    - ``authority_excess_nm``: the largest distance outside it, N m (negative: the closest the
+      need came to the polytope's faces from inside)
+    - ``physically_impossible``: beyond_authority_s >= [pass] beyond_authority_s; a failed sample
+      that is not is a controller failure.  A deterministic function of (seed, index)."""
+    from firmware_sim.sil.torque_authority import (flight_needed_torque, plant_polytope,  # noqa: PLC0415
+                                                   time_beyond_authority)
+    robot, ts = controller.robot, controller.prob.ts
+    variation = scen.plant
+    poly = plant_polytope(robot, variation)
+    inertia = np.asarray(robot.inertia, dtype=float) * np.asarray(variation.inertia_scale, dtype=float)
+    steps = int(round(plan.seconds / ts))
+    needed = flight_needed_torque(scen, inertia, ts, steps)
+    beyond = time_beyond_authority(poly, needed, ts, AUTHORITY_MARGIN_NM)
+    excess = poly.excess(needed)
+    return {"beyond_authority_s": round(beyond, 9),
+            "authority_excess_nm": float(excess.max()) if excess.size else None,
+            "physically_impossible": bool(beyond >= plan.spec.beyond_authority_s - 1e-9)}
 
 
 def fly_sample(index: int, controller: NominalController, plan: Plan) -> dict:

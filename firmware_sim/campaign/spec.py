@@ -45,7 +45,7 @@ FIXED_KEYS = {
     "flight": {"scenario": "str", "seconds": "float", "series_interval_s": "float"},
     "saw": {"start_s": "float", "stop_s": "float", "position_m": VEC3, "direction": VEC3},
     "pass": {"rms_error_deg": VEC3, "input_bound_violation_n": "float",
-             "max_iterations": WordOr("cap", "int")},
+             "max_iterations": WordOr("cap", "int"), "beyond_authority_s": "float"},
 }
 
 
@@ -86,6 +86,8 @@ class CampaignSpec:
     rms_error_deg: tuple[float, float, float]
     input_bound_violation_n: float
     max_iterations: int | None                   # None: the solver's own cap
+    beyond_authority_s: float                    # a failed flight whose needed torque left the rotors'
+                                                 # authority this long (cumulative) was impossible
     record: dict                                 # the merged tables, as written to campaign.json
 
     def draw(self, name: str) -> Draw:
@@ -170,11 +172,14 @@ def parse_campaign(raw: dict, shown: str = "campaign") -> CampaignSpec:
         raise ConfigError(f"{shown}: [saw] direction must not be zero")
     if not all(v > 0 for v in thr["rms_error_deg"]) or thr["input_bound_violation_n"] < 0:
         raise ConfigError(f"{shown}: [pass] thresholds must be positive")
+    if not thr["beyond_authority_s"] > 0:
+        raise ConfigError(f"{shown}: [pass] beyond_authority_s must be positive (seconds)")
     return CampaignSpec(
         draws=tuple(draws), scenario=f["scenario"], seconds=f["seconds"], series_interval_s=f["series_interval_s"],
         saw_start_s=saw["start_s"], saw_stop_s=saw["stop_s"], saw_position_m=saw["position_m"],
         saw_direction=saw["direction"], rms_error_deg=thr["rms_error_deg"],
         input_bound_violation_n=thr["input_bound_violation_n"], max_iterations=thr["max_iterations"],
+        beyond_authority_s=thr["beyond_authority_s"],
         record=json.loads(json.dumps(raw)))
 
 

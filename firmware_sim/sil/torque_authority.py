@@ -6,6 +6,13 @@ bounded by the robot file (lift rotors f1..f4 in ``lift_force``, boosters f5, f6
 ``booster_force``).  "Holding hover" means the lift rotors still carry the weight
 (f1 + f2 + f3 + f4 = m g), the boosters add no net forward force (f5 + f6 = 0) and the other
 two torques are zero.  The largest torque about one axis is then a small linear program.
+
+All three axes at once: :class:`AuthorityPolytope`, the set of torques the rotors can give while
+holding hover, and :func:`flight_needed_torque`, the torque a flight's reference and disturbance
+ask of them at each step.  A campaign sample whose needed torque lies outside its plant's polytope
+for long enough asked for what no controller could give (firmware_sim.campaign.sample).  Not
+counted: the rotor lag and the rotors' gyroscopic torque (−JP ω × h, zero at hover, where the
+spins cancel), and the extra lift a tilted robot needs (1/(cos φ cos θ), 3 % at 10°).
 """
 from __future__ import annotations
 
@@ -93,8 +100,9 @@ class AuthorityPolytope:
 
     The rotor forces live in a box cut by two equalities (the lift rotors carry m g, the boosters
     cancel): a 4-dimensional polytope whose vertices have at least four forces at a bound.  They
-    are enumerated once per robot and mapped through eq (6); the convex hull of their images is
-    this polytope (precomputed, so a campaign tests thousands of steps with one matrix product)."""
+    are enumerated once per set of rotors and mapped through eq (6); the convex hull of their
+    images is this polytope (precomputed, so a campaign tests a whole flight with one matrix
+    product)."""
     normals: np.ndarray      # F×3, unit outward normals
     offsets: np.ndarray      # F
     vertices: np.ndarray     # V×3 torque vertices, N m
@@ -105,16 +113,22 @@ class AuthorityPolytope:
         return (t @ self.normals.T - self.offsets).max(axis=-1)
 
 
-def authority_polytope(robot: RobotParams, thrust_scale: np.ndarray | None = None) -> AuthorityPolytope:
-    """:class:`AuthorityPolytope` of ``robot``; ``thrust_scale`` (6) scales each rotor's force
-    (a plant whose thrust coefficients differ from the model's: the torque map's columns scale)."""
+def authority_polytope(robot: RobotParams, thrust_scale=None, mass_scale: float = 1.0) -> AuthorityPolytope:
+    """:class:`AuthorityPolytope` of ``robot``, or of a plant whose rotor i delivers thrust_scale[i]
+    times its commanded force (firmware_sim.sil.plant.PlantVariation) and whose mass is
+    mass_scale times the model's.  In the forces g = scale·f that act, each rotor's box is
+    scale·[lo, hi], the lift rotors carry the plant's weight and τ = T g."""
     from itertools import combinations, product  # noqa: PLC0415
 
     from scipy.spatial import ConvexHull  # noqa: PLC0415
-    T = rotor_torque_map(robot) * (np.ones(6) if thrust_scale is None else np.asarray(thrust_scale, dtype=float))
+    scale = np.ones(6) if thrust_scale is None else np.asarray(thrust_scale, dtype=float).reshape(6)
+    if not np.all(scale > 0) or not mass_scale > 0:
+        raise ValueError("thrust and mass scales must be positive")
+    T = rotor_torque_map(robot)
     lo, hi = rotor_bounds(robot)
+    lo, hi = lo * scale, hi * scale
     Aeq = np.array([[1.0, 1.0, 1.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 1.0, 1.0]])
-    beq = np.array([robot.mass * robot.gravity, 0.0])
+    beq = np.array([robot.mass * mass_scale * robot.gravity, 0.0])
     points = []
     for fixed in combinations(range(6), 4):
         free = [i for i in range(6) if i not in fixed]
@@ -122,11 +136,11 @@ def authority_polytope(robot: RobotParams, thrust_scale: np.ndarray | None = Non
         if abs(np.linalg.det(M)) < 1e-12:
             continue
         for corner in product(*[(lo[i], hi[i]) for i in fixed]):
-            f = np.zeros(6)
-            f[list(fixed)] = corner
-            f[free] = np.linalg.solve(M, beq - Aeq[:, list(fixed)] @ np.asarray(corner))
-            if np.all(f >= lo - 1e-9) and np.all(f <= hi + 1e-9):
-                points.append(T @ f)
+            g = np.zeros(6)
+            g[list(fixed)] = corner
+            g[free] = np.linalg.solve(M, beq - Aeq[:, list(fixed)] @ np.asarray(corner))
+            if np.all(g >= lo - 1e-9) and np.all(g <= hi + 1e-9):
+                points.append(T @ g)
     if not points:
         raise ValueError("the rotors cannot hover within their bounds")
     pts = np.unique(np.round(np.array(points), 12), axis=0)
@@ -135,12 +149,62 @@ def authority_polytope(robot: RobotParams, thrust_scale: np.ndarray | None = Non
     return AuthorityPolytope(normals=normals, offsets=offsets, vertices=pts[hull.vertices])
 
 
+_POLYTOPES: dict = {}          # this process's polytopes, by (robot, thrust scales, mass scale)
+
+
+def plant_polytope(robot: RobotParams, variation) -> AuthorityPolytope:
+    """The authority polytope of the rotors a plant really has (its PlantVariation's thrust and
+    mass scales), computed once per distinct set and kept (a campaign whose rotors do not vary
+    computes it once per worker; one that draws them, once per sample, ~4 ms)."""
+    key = (robot, tuple(float(v) for v in variation.thrust_scale), float(variation.mass_scale))
+    poly = _POLYTOPES.get(key)
+    if poly is None:
+        if len(_POLYTOPES) > 64:
+            _POLYTOPES.clear()
+        poly = _POLYTOPES[key] = authority_polytope(robot, key[1], key[2])
+    return poly
+
+
 def needed_torque(inertia: np.ndarray, omega: np.ndarray, omega_dot: np.ndarray,
                   external_torque: np.ndarray) -> np.ndarray:
     """The rotor torque a motion needs, J ω̇ + ω × Jω − τ_ext (eq 3 solved for τ), row-wise."""
     J = np.asarray(inertia, dtype=float)
     w = np.atleast_2d(omega)
     return J * np.atleast_2d(omega_dot) + np.cross(w, J * w) - np.atleast_2d(external_torque)
+
+
+def reference_body_motion(reference, t: np.ndarray, h: float = 1e-5) -> tuple[np.ndarray, np.ndarray]:
+    """(ω, ω̇) the reference asks for at the times t (each len(t)×3, rad/s and rad/s²).
+
+    ω = W(η) η̇ (eq 4) from the reference's angles and Euler rates (``reference.at``);
+    ω̇ = Ẇ η̇ + W η̈, with η̈ the central difference of the rate reference over ±h (its error,
+    O(h²) times the rate's third derivative, is ~1e-10 of ω̇ for the eq (34) sinusoids)."""
+    t = np.atleast_1d(np.asarray(t, dtype=float))
+    r = reference.at(t)
+    eta, eta_dot = r[:, :3], r[:, 3:]
+    eta_ddot = (reference.at(t + h)[:, 3:] - reference.at(t - h)[:, 3:]) / (2 * h)
+    phi, theta = eta[:, 0], eta[:, 1]
+    dphi, dtheta, dpsi = eta_dot.T
+    cf, sf, ct, st = np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta)
+    omega = np.column_stack([dphi - st * dpsi, cf * dtheta + sf * ct * dpsi, -sf * dtheta + cf * ct * dpsi])
+    ddphi, ddtheta, ddpsi = eta_ddot.T
+    omega_dot = np.column_stack([
+        ddphi - st * ddpsi - ct * dtheta * dpsi,
+        cf * ddtheta + sf * ct * ddpsi - sf * dphi * dtheta + (cf * ct * dphi - sf * st * dtheta) * dpsi,
+        -sf * ddtheta + cf * ct * ddpsi - cf * dphi * dtheta + (-sf * ct * dphi - cf * st * dtheta) * dpsi])
+    return omega, omega_dot
+
+
+def flight_needed_torque(scen, inertia, ts: float, steps: int) -> np.ndarray:
+    """The rotor torque (steps×3, N m) a flight of ``scen`` needs at each control step k·ts:
+    the reference's own motion (:func:`reference_body_motion`) on the plant's inertia, against
+    the scenario's external torques (pulses and the saw's r × F; they do not depend on the
+    state).  What the task asks of the rotors, whatever the controller does."""
+    t = np.arange(int(steps)) * float(ts)
+    omega, omega_dot = reference_body_motion(scen.reference, t)
+    zero = np.zeros(12)
+    external = np.array([scen.disturbance(float(tk), zero)[0] for tk in t]) if t.size else np.zeros((0, 3))
+    return needed_torque(inertia, omega, omega_dot, external)
 
 
 def time_beyond_authority(polytope: AuthorityPolytope, torques: np.ndarray, ts: float,
