@@ -137,12 +137,17 @@ def test_markdown_has_the_tables_figures_arithmetic_and_pil(reported, config, pi
     files = [f["file"] for f in doc["figures"]]
     assert {Path(f).name for f in files} >= {"attitude.png", "body_rates.png", "disturbances.png", "rotor_forces.png",
                                               "cost_iterates.png", "solve_time.png", "iterations.png",
-                                              "osqp_difference.png", "plant_variation_inertia.png"}
+                                              "osqp_difference.png", "plant_variation_inertia.png",
+                                              "disturbance_estimate_pulse.png", "disturbance_estimate_inertia.png"}
     for f in files:
         img = mpimg.imread(out / f)
         assert img.shape[0] > 300 and img.shape[1] > 800
         assert f"]({f})" in md
     assert sorted(p.name for p in (out / "figures").iterdir()) == sorted(Path(f).name for f in files)
+    # The shipped robot file flies <prefix>_step: one d̂ figure per scenario, under its own heading.
+    assert doc["solver"]["estimator"] is True
+    for n in ("pulse", "inertia"):
+        assert f"### Disturbance estimate: {n}\n\n![Disturbance estimate: {n}](figures/disturbance_estimate_{n}.png)" in md
     # The lateral-force arithmetic, from the robot file: with the weight carried the yaw limit
     # is (km/kf)·min(m g, 4 f_max − m g), divided by the saw's lever arm.
     r = config.robot

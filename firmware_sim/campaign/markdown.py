@@ -88,15 +88,17 @@ def _physics_section(agg: dict) -> list[str]:
              "For every sample, the rotor torque its reference and disturbances needed at each control step "
              "(J ω̇ + ω × Jω − τ_ext on the drawn plant's inertia, the reference's own motion, the pulse and the "
              "saw's r × F) is tested against the torques the drawn plant's rotors can give while hovering, all three "
-             f"axes at once (the authority polytope). A failed sample whose need lay outside for {o['beyond_authority_s']:g} s "
-             "or more in total asked for what no controller could give; the others are the controller's failures.", "",
+             f"axes at once (the authority polytope). A sample whose need lay outside for {o['beyond_authority_s']:g} s "
+             "or more in total asked for torque no controller could give (`physically_impossible`); a failed sample "
+             "that did not is the controller's failure. Leaving the authority briefly need not fail a flight (the "
+             "pass criteria are RMS errors), so some such samples pass.", "",
              "| outcome | samples | rate | 95 % CI |", "| --- | --- | --- | --- |"]
     lines += [f"| {name} | {c['count']} | {c['rate']:.3f} | [{c['ci95'][0]:.3f}, {c['ci95'][1]:.3f}] |"
               for name, c in rows]
     lines += ["", f"**Controller failure rate {agg['controller_failure_rate']:.3f}** (failed within authority, over "
               f"all {o['samples']} samples)."
-              + (f" {o['passed_beyond_authority']} samples passed although their need left the authority that long."
-                 if o["passed_beyond_authority"] else ""), ""]
+              + (f" {o['passed_beyond_authority']} samples passed although their need left the authority for "
+                 f"{o['beyond_authority_s']:g} s or more." if o["passed_beyond_authority"] else ""), ""]
     return lines
 
 

@@ -132,6 +132,7 @@ def measure(req: ReportRequest) -> Measured:
                      by_name[selected[0].name])
         cap = iteration_cap_replay(settings, prob, plain, config=config)
         folder = str(loaded.folder) if req.solver_folder is not None else None
+        estimator = bool(getattr(solver, "has_step", False))   # flown through <prefix>_step, d̂ recorded
         context = getattr(solver, "context", {})
     finally:
         loaded.close()
@@ -152,7 +153,7 @@ def measure(req: ReportRequest) -> Measured:
         "solver": {"horizon": prob.horizon, "ts": prob.ts, "eps_abs": settings["eps_abs"],
                    "eps_rel": settings["eps_rel"], "max_iter": settings["max_iter"],
                    "float": "double" if solver.double else "float", "target": context.get("target", "host"),
-                   "folder": folder},
+                   "folder": folder, "estimator": estimator},
         "scenarios": summ,
         "runs": {r.name: {"role": r.role, "scenario_seconds": r.scenario.seconds, "osqp_cross_check": r.cross_check,
                           "trace": r.trace, "steps": len(r.traj.t), "wall_s": r.wall_s} for r in runs},

@@ -83,6 +83,13 @@ FIGURE_CAPTIONS = {
     "osqp_difference": "Per-step difference between the generated C's input sequence and OSQP's.",
     "plant_variation": "Nominal plant vs +25 % inertia, same controller (paper Fig 11).",
     "diverged": "A run beyond the robot's authority: the disturbance torque asked of the rotors vs what they can give.",
+    "disturbance_estimate": "The estimate d̂ of the generated `<prefix>_step` (its observer's disturbance, after each "
+                            "step's measurement) beside the true external torque on the plant (dashed), body frame; "
+                            "right: d̂ minus the true torque. d̂ lumps every torque the nominal linear model lacks: "
+                            "besides the external torque, a varied plant's inertia and the nonlinear terms of the "
+                            "hover linearisation (in yaw, the roll and pitch motion coupled through W(η), eq 4), "
+                            "so it moves without any external torque too; it lags a step by the observer's time "
+                            "constant and smooths oscillations faster than it (the saw's strokes).",
 }
 
 

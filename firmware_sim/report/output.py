@@ -81,6 +81,11 @@ def figure_set(fig_dir: Path, m: Measured) -> list[dict]:
     for n, nom in nominals.items():
         add("plant_variation", f"Nominal vs varied plant: {n}",
             figures.plant_variation(by_name[n], by_name[nom], fig_dir / f"plant_variation_{n}.png"))
+    if m.doc["solver"].get("estimator"):
+        from firmware_sim.report.estimate_figure import disturbance_estimate  # noqa: PLC0415
+        for n, r in main.items():
+            add("disturbance_estimate", f"Disturbance estimate: {n}",
+                disturbance_estimate(r, fig_dir / f"disturbance_estimate_{n}.png"))
     authority = lat["yaw_authority_nm"] if lat else 0.0
     for n, r in main.items():
         if r.traj.diverged:
