@@ -1,5 +1,6 @@
-"""Statistics over a campaign's samples: pass rate with its Wilson interval, percentiles, worst
-cases, the parameters' influence on the outcome and the error envelopes."""
+"""Statistics over a campaign's samples: pass rate with its Wilson interval, the outcomes against
+the rotors' authority (controller failure rate) and the pass rate per drawn delay, percentiles,
+worst cases, the parameters' influence on the outcome and the error envelopes."""
 from __future__ import annotations
 
 import math
