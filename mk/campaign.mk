@@ -24,4 +24,4 @@ campaign-replay: $(STAMP)
 		--json $(CAMPAIGN_OUT)/sample_$(SAMPLE).json
 
 test-campaign: $(STAMP)
-	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m pytest -q tests/test_campaign.py tests/test_plant.py
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m pytest -q tests/test_campaign.py tests/test_campaign_authority.py tests/test_torque_polytope.py tests/test_plant.py

@@ -91,7 +91,8 @@ def error_envelopes(path: Path, doc: dict) -> None:
 
 
 def pass_fail_scatter(path: Path, doc: dict) -> None:
-    """Pass/fail of every sample over the two most influential parameters."""
+    """Pass/fail of every sample over the two most influential parameters; a failed sample whose
+    needed torque left the rotors' authority (physically_impossible) is marked apart."""
     plt = _pyplot()
     rows = doc["samples"]
     ranked = doc["aggregate"]["influence"]
@@ -114,7 +115,12 @@ def pass_fail_scatter(path: Path, doc: dict) -> None:
         y = np.array([np.nan if r["rms_over_threshold"] is None else r["rms_over_threshold"] for r in rows])
         ylabel = "worst RMS error / threshold"
     ax.scatter(x[ok], y[ok], s=14, color=PASS_COLOUR, alpha=0.7, label=f"passed ({ok.sum()})")
-    ax.scatter(x[~ok], y[~ok], s=22, color=FAIL_COLOUR, marker="x", alpha=0.85, label=f"failed ({(~ok).sum()})")
+    beyond = np.array([bool(r["physically_impossible"]) for r in rows]) & ~ok
+    within = ~ok & ~beyond
+    ax.scatter(x[within], y[within], s=22, color=FAIL_COLOUR, marker="x", alpha=0.85,
+               label=f"failed within the rotors' authority ({within.sum()})")
+    ax.scatter(x[beyond], y[beyond], s=22, color="0.35", marker="+", alpha=0.85,
+               label=f"failed beyond the rotors' authority ({beyond.sum()})")
     ax.set_xlabel(f"{px}  (influence {ranked[0]['influence']:.2f})" if ranked else px)
     ax.set_ylabel(ylabel)
     ax.legend(fontsize=9)
