@@ -31,6 +31,7 @@ from firmware_sim.pil.protocol import Layout
 TOOLCHAIN_PACKAGES = "gcc-arm-none-eabi libnewlib-arm-none-eabi"
 ALLOWED_UNDEFINED = ("memcpy", "memmove", "memset")
 PUBLIC_ENTRIES = ("solve", "solve_trace", "reset", "input_sequence")
+STEP_ENTRIES = ("step", "step_trace", "estimator_reset", "disturbance", "last_qp")   # with [estimator]
 PREFIX = "mpc"                       # the firmware calls mpc_solve: PIL builds use this prefix
 
 
@@ -134,7 +135,8 @@ def build_firmware(solver_dir: str | Path, build_dir: str | Path, echo: bool = F
         sys.stdout.flush()
     if proc.returncode != 0:
         raise PilError(f"cross-compiling for {target.name} failed: {_first_error(proc.stderr + proc.stdout)}")
-    layout = Layout(nx=ctx["nx"], nu=ctx["nu"], horizon=ctx["horizon"], double=ctx["float"] == "double")
+    layout = Layout(nx=ctx["nx"], nu=ctx["nu"], horizon=ctx["horizon"], double=ctx["float"] == "double",
+                    nd=int(ctx["estimator"]["nd"]) if ctx.get("estimator") else 0)
     return FirmwareBuild(target=target.name, machine=machine, solver_dir=solver_dir, build_dir=build_dir,
                          library=build_dir / f"lib{PREFIX}.a", elf=build_dir / "pil_firmware.elf", layout=layout)
 
@@ -344,7 +346,7 @@ def size_report(build: FirmwareBuild) -> SizeReport:
     code = code_call_graph(build.elf)
     worst: tuple[int, list[tuple[str, int]]] = (-1, [])
     entry_name = ""
-    for entry in PUBLIC_ENTRIES:
+    for entry in PUBLIC_ENTRIES + (STEP_ENTRIES if build.layout.nd else ()):
         name = f"{PREFIX}_{entry}"
         if name not in graph.calls:
             raise PilError(f"{build.library.name}: no {name} in the call graph")

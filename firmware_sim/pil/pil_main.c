@@ -6,11 +6,16 @@
  *
  *   vectors.bin: pil_header, then `count` records of
  *     mode PIL_MODE_SOLVE: pil_solve_vector (x0 and reference, as mpc_solve takes them);
+ *     mode PIL_MODE_STEP: pil_solve_vector read as (y, reference), as mpc_step takes them
+ *       (solvers generated with [estimator] only: the whole controller, estimator and all);
  *     mode PIL_MODE_COUNT: pil_count_vector (a known loop, to check the counter).
  *   results.bin: pil_header (magic PIL_RESULT_MAGIC, overhead_ticks set), then `count`
- *     pil_result records.
+ *     pil_result records (mode PIL_MODE_STEP: pil_step_result, the result and the board's
+ *     disturbance estimate after the step).
  *
- * Solves are warm-started from one to the next as in flight, unless a vector asks for a reset.
+ * Solves are warm-started from one to the next as in flight, unless a vector asks for a reset;
+ * in step mode the estimator state (estimate, buffer of sent commands) lives on the board from
+ * one step to the next, and a reset also clears it (mpc_estimator_reset).
  */
 #include "mpc_solver.h"
 #include "pil_target.h"
@@ -20,12 +25,13 @@
 #define PIL_VERSION 1u
 #define PIL_MODE_SOLVE 1u
 #define PIL_MODE_COUNT 2u
-#define PIL_FLAG_RESET 1u               /* mpc_reset() before this solve */
+#define PIL_MODE_STEP 3u
+#define PIL_FLAG_RESET 1u               /* mpc_reset() (step mode: and mpc_estimator_reset()) first */
 
 typedef struct {
     uint32_t magic;           /* PIL_VECTOR_MAGIC or PIL_RESULT_MAGIC */
     uint32_t version;         /* PIL_VERSION */
-    uint32_t mode;            /* PIL_MODE_SOLVE or PIL_MODE_COUNT */
+    uint32_t mode;            /* PIL_MODE_SOLVE, PIL_MODE_STEP or PIL_MODE_COUNT */
     uint32_t count;           /* records that follow */
     uint32_t nx;              /* MPC_NX of the solver the vectors are for */
     uint32_t nu;              /* MPC_NU */
@@ -38,7 +44,7 @@ typedef struct {
 typedef struct {
     uint32_t flags;           /* PIL_FLAG_RESET */
     uint32_t reserved;        /* keeps the floats 8-byte aligned */
-    mpc_float x0[MPC_NX];     /* measured absolute state */
+    mpc_float x0[MPC_NX];     /* measured absolute state (step mode: the measurement y) */
     mpc_float ref[MPC_NXH];   /* reference r_1..r_H, row-major */
 } pil_solve_vector;
 
@@ -59,8 +65,18 @@ typedef struct {
     mpc_float objective;      /* info.objective */
 } pil_result;
 
+#ifdef MPC_ESTIMATOR
+typedef struct {
+    pil_result r;             /* as in solve mode, of mpc_step */
+    mpc_float d[MPC_ND];      /* mpc_disturbance() after the step */
+} pil_step_result;
+#endif
+
 static pil_solve_vector solve_vector;      /* in .bss: the stack holds only the solver's use */
 static pil_result result;
+#ifdef MPC_ESTIMATOR
+static pil_step_result step_result;
+#endif
 
 static int fail(int code, const char *why)
 {
@@ -108,6 +124,31 @@ static void run_solve(void)
     result.objective = info.objective;
 }
 
+#ifdef MPC_ESTIMATOR
+/* One sample of the whole controller; the measured call is mpc_step alone. */
+static void run_step(void)
+{
+    mpc_info info;
+    uint64_t t0, t1;
+    uintptr_t sp;
+    if (solve_vector.flags & PIL_FLAG_RESET) {
+        mpc_reset();
+        mpc_estimator_reset();
+    }
+    sp = pil_stack_paint();
+    t0 = pil_ticks();
+    (void)mpc_step(solve_vector.x0, solve_vector.ref, result.u, &info);
+    t1 = pil_ticks();
+    result.stack_bytes = pil_stack_used(sp);
+    store_ticks(t0, t1);
+    result.status = info.status;
+    result.iterations = info.iterations;
+    result.objective = info.objective;
+    step_result.r = result;
+    mpc_disturbance(step_result.d);
+}
+#endif
+
 static void run_count(const pil_count_vector *v)
 {
     uint64_t t0, t1;
@@ -122,7 +163,8 @@ int main(void)
     pil_header header;
     pil_count_vector count_vector;
     uint64_t t0, t1;
-    uint32_t k, record_bytes;
+    uint32_t k, record_bytes, result_bytes;
+    const void *record;
     int in, out;
 
     pil_ticks_start();
@@ -136,8 +178,18 @@ int main(void)
     if (pil_read(in, &header, sizeof header) != 0) {
         return fail(PIL_EXIT_IO, "vectors.bin: short header");
     }
+    record = &result;
+    result_bytes = sizeof result;
     if (header.mode == PIL_MODE_SOLVE) {
         record_bytes = sizeof solve_vector;
+    } else if (header.mode == PIL_MODE_STEP) {
+#ifdef MPC_ESTIMATOR
+        record_bytes = sizeof solve_vector;
+        record = &step_result;
+        result_bytes = sizeof step_result;
+#else
+        return fail(PIL_EXIT_PROTOCOL, "vectors.bin: step mode, but the solver has no mpc_step (no [estimator])");
+#endif
     } else if (header.mode == PIL_MODE_COUNT) {
         record_bytes = sizeof count_vector;
     } else {
@@ -155,18 +207,25 @@ int main(void)
         return fail(PIL_EXIT_IO, "cannot create results.bin");
     }
     header.magic = PIL_RESULT_MAGIC;
-    header.record_bytes = sizeof result;
+    header.record_bytes = result_bytes;
     header.overhead_ticks = (uint32_t)(t1 - t0);
     if (pil_write(out, &header, sizeof header) != 0) {
         return fail(PIL_EXIT_IO, "results.bin: write failed");
     }
     for (k = 0; k < header.count; ++k) {
         clear_result();
-        if (header.mode == PIL_MODE_SOLVE) {
+        if (header.mode == PIL_MODE_SOLVE || header.mode == PIL_MODE_STEP) {
             if (pil_read(in, &solve_vector, sizeof solve_vector) != 0) {
                 return fail(PIL_EXIT_IO, "vectors.bin: short record");
             }
-            run_solve();
+#ifdef MPC_ESTIMATOR
+            if (header.mode == PIL_MODE_STEP) {
+                run_step();
+            } else
+#endif
+            {
+                run_solve();
+            }
         } else {
             if (pil_read(in, &count_vector, sizeof count_vector) != 0) {
                 return fail(PIL_EXIT_IO, "vectors.bin: short record");
@@ -176,7 +235,7 @@ int main(void)
             }
             run_count(&count_vector);
         }
-        if (pil_write(out, &result, sizeof result) != 0) {
+        if (pil_write(out, record, result_bytes) != 0) {
             return fail(PIL_EXIT_IO, "results.bin: write failed");
         }
     }

@@ -1,7 +1,9 @@
 """The files exchanged with the PIL firmware through semihosting (layout of pil_main.c).
 
-``vectors.bin`` (host → target): a header and one record per solve (or per counted loop);
-``results.bin`` (target → host): a header and one result per record.  Little-endian, the
+``vectors.bin`` (host → target): a header and one record per solve, per ``mpc_step`` sample
+(step mode: the measurement y in place of x0) or per counted loop;
+``results.bin`` (target → host): a header and one result per record (step mode: with the
+board's disturbance estimate after the step).  Little-endian, the
 solver's float type; numpy structured dtypes mirror the C structs field for field.
 """
 from __future__ import annotations
@@ -15,7 +17,8 @@ RESULT_MAGIC = 0x52484950     # "PIHR"
 VERSION = 1
 MODE_SOLVE = 1
 MODE_COUNT = 2
-FLAG_RESET = 1                # mpc_reset() before this solve
+MODE_STEP = 3
+FLAG_RESET = 1                # mpc_reset() before this solve (step mode: and mpc_estimator_reset())
 
 # Instructions per SysTick tick: QEMU -icount shift=5 runs 2^5 ns per instruction, SysTick on
 # the 25 MHz processor clock of the MPS2 boards ticks every 40 ns.
@@ -38,10 +41,12 @@ def solve_vector_dtype(nx: int, nxh: int, double: bool) -> np.dtype:
     return np.dtype([("flags", "<u4"), ("reserved", "<u4"), ("x0", f, (nx,)), ("ref", f, (nxh,))])
 
 
-def result_dtype(nu: int, double: bool) -> np.dtype:
+def result_dtype(nu: int, double: bool, nd: int = 0) -> np.dtype:
+    """pil_result; with ``nd`` > 0 pil_step_result (the result, then the estimate d[nd])."""
     f = _float(double)
-    return np.dtype([("ticks_lo", "<u4"), ("ticks_hi", "<u4"), ("stack_bytes", "<u4"), ("status", "<i4"),
-                     ("iterations", "<i4"), ("wraps", "<u4"), ("u", f, (nu,)), ("objective", f)])
+    fields = [("ticks_lo", "<u4"), ("ticks_hi", "<u4"), ("stack_bytes", "<u4"), ("status", "<i4"),
+              ("iterations", "<i4"), ("wraps", "<u4"), ("u", f, (nu,)), ("objective", f)]
+    return np.dtype(fields + ([("d", f, (nd,))] if nd else []))
 
 
 @dataclass(frozen=True)
@@ -51,6 +56,7 @@ class Layout:
     nu: int
     horizon: int
     double: bool
+    nd: int = 0               # disturbance estimates of mpc_step (0: generated without [estimator])
 
     @property
     def nxh(self) -> int:
@@ -68,16 +74,17 @@ def _header(layout: Layout, mode: int, count: int, record: np.dtype) -> np.ndarr
     return h
 
 
-def solve_vectors(layout: Layout, x0: np.ndarray, ref: np.ndarray, reset: np.ndarray) -> bytes:
+def solve_vectors(layout: Layout, x0: np.ndarray, ref: np.ndarray, reset: np.ndarray, mode: int = MODE_SOLVE) -> bytes:
     """vectors.bin for solves of absolute states x0 (S×nx), references ref (S×H×nx) and
-    per-solve reset flags (S, bool), run in this order."""
+    per-solve reset flags (S, bool), run in this order; ``mode`` MODE_STEP: mpc_step samples
+    of measurements x0 = y (same record layout)."""
     x0 = np.asarray(x0, dtype=float)
     count = x0.shape[0]
     rec = np.zeros(count, solve_vector_dtype(layout.nx, layout.nxh, layout.double))
     rec["flags"] = np.where(np.asarray(reset, dtype=bool), FLAG_RESET, 0)
     rec["x0"] = x0.reshape(count, layout.nx)
     rec["ref"] = np.asarray(ref, dtype=float).reshape(count, layout.nxh)
-    return _header(layout, MODE_SOLVE, count, rec.dtype).tobytes() + rec.tobytes()
+    return _header(layout, mode, count, rec.dtype).tobytes() + rec.tobytes()
 
 
 def count_vectors(layout: Layout, loops: list[tuple[int, int]]) -> bytes:
@@ -105,9 +112,12 @@ class Results:
         return self.ticks * INSTRUCTIONS_PER_TICK
 
 
-def parse_results(data: bytes, layout: Layout, count: int) -> Results:
-    """Decode results.bin; a file of another layout or length is an error (ValueError)."""
-    rdt = result_dtype(layout.nu, layout.double)
+def parse_results(data: bytes, layout: Layout, count: int, step: bool = False) -> Results:
+    """Decode results.bin (``step``: of step mode); a file of another layout or length is an
+    error (ValueError)."""
+    if step and not layout.nd:
+        raise ValueError("step mode needs a solver generated with [estimator]")
+    rdt = result_dtype(layout.nu, layout.double, layout.nd if step else 0)
     if len(data) < HEADER.itemsize:
         raise ValueError(f"results.bin has {len(data)} bytes, less than its header")
     h = np.frombuffer(data[:HEADER.itemsize], HEADER)[0]

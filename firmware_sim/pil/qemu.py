@@ -28,9 +28,9 @@ def check_qemu() -> None:
 
 
 def run_firmware(elf: str | Path, machine: str, vectors: bytes, layout: Layout, count: int,
-                 timeout_s: float) -> tuple[Results, str]:
+                 timeout_s: float, step: bool = False) -> tuple[Results, str]:
     """Run ``elf`` on ``machine`` with ``vectors`` as vectors.bin; returns the decoded
-    results.bin and the firmware's console text."""
+    results.bin (``step``: step-mode vectors) and the firmware's console text."""
     check_qemu()
     with tempfile.TemporaryDirectory(prefix="mpcgen-pil-") as work:
         work = Path(work)
@@ -49,6 +49,6 @@ def run_firmware(elf: str | Path, machine: str, vectors: bytes, layout: Layout, 
         if not out.exists():
             raise PilError(f"QEMU {machine}: the firmware wrote no results.bin")
         try:
-            return parse_results(out.read_bytes(), layout, count), console
+            return parse_results(out.read_bytes(), layout, count, step), console
         except ValueError as err:
             raise PilError(f"QEMU {machine}: {err}") from None

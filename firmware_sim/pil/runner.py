@@ -1,6 +1,8 @@
 """`mpcgen pil`: processor-in-the-loop.  The generated solver, cross-compiled for a Cortex-M
 target board, runs on QEMU's emulation of it on states taken from the paper's closed loop, and
-each command is compared with the host solver in float64.
+each command is compared with the host solver in float64.  This module: ``--mode solve`` (the QP
+solver ``mpc_solve``), the CLI and the report parts both modes share; ``--mode step`` (the whole
+controller ``mpc_step``, default when the robot file enables [estimator]): firmware_sim.pil.step.
 
 1. Fly the ``tracking`` and ``pulse`` scenarios with the host float64 solver (SIL) and take
    two runs of consecutive steps: tracking from take-off (the saturated first steps) and pulse
@@ -158,6 +160,7 @@ def compare(target: TargetRun, host: SolveRecord, tolerance: float) -> dict:
 
     from codegen.admm import MAX_ITER  # noqa: PLC0415
     diff = np.abs(target.record.u - host.u).max(axis=1)
+    at_cap = (target.record.status == MAX_ITER) | (host.status == MAX_ITER)
     statuses = {}
     for s in target.record.status:
         name = _status_name(int(s))
@@ -172,6 +175,12 @@ def compare(target: TargetRun, host: SolveRecord, tolerance: float) -> dict:
                                           & (host.status != MAX_ITER)).sum()),
         "iteration_mismatches": int((target.record.iterations != host.iterations).sum()),
         "status_counts": dict(sorted(statuses.items())),
+        # commands where either side stopped at the iteration cap are each precision's iterate after
+        # the same budget, not the same converged answer: shown apart
+        "at_cap_samples": int(at_cap.sum()),
+        "max_abs_diff_at_cap": float(diff[at_cap].max()) if at_cap.any() else None,
+        "max_abs_diff_off_cap": float(diff[~at_cap].max()) if (~at_cap).any() else None,
+        "commands_over_tolerance_at_cap": int((diff[at_cap] > tolerance).sum()),
     }
 
 
@@ -180,26 +189,43 @@ def _status_name(code: int) -> str:
     return STATUS_NAMES.get(code, f"status_{code}")
 
 
+MODES = ("step", "solve")
+
+
+def resolve_mode(mode: str | None, config) -> str:
+    """``--mode``: default step when the robot file enables [estimator] (the solver has
+    ``mpc_step``), else solve."""
+    from codegen.robot import ConfigError  # noqa: PLC0415
+    has_step = config is not None and config.estimator.enabled
+    if mode is None:
+        return "step" if has_step else "solve"
+    if mode not in MODES:
+        raise ConfigError(f"--mode {mode}: one of {', '.join(MODES)}")
+    if mode == "step" and not has_step:
+        raise ConfigError("--mode step: the robot file's [estimator] is not enabled, so the solver has no "
+                          f"mpc_step: enable it or use --mode solve")
+    return mode
+
+
 def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int = 50, float_type: str | None = None,
                        build_dir: str | Path | None = None, tolerance: float = DEFAULT_TOLERANCE_N,
-                       bounds=None, progress=None, solver=None, scenario: str | None = None) -> dict:
+                       bounds=None, progress=None, solver=None, scenario: str | None = None,
+                       mode: str | None = None) -> dict:
     """The whole PIL run; returns the report (the `mpcgen pil` JSON).  ``solver``: a LoadedSolver
     (``--solver DIR``) cross-built and flown as it is; otherwise the solver is generated for the
     target from ``config`` into ``build_dir``/solver.  Either way the target runs the folder's C,
     and the host's same-precision solver is that folder compiled on the host.  ``scenario``: fly
-    that scenario's whole flight (or its first ``samples`` steps) instead of tracking + pulse."""
-    import shutil  # noqa: PLC0415
-    import tempfile  # noqa: PLC0415
-
+    that scenario's whole flight (or its first ``samples`` steps) instead of tracking + pulse.
+    ``mode`` (resolve_mode): step runs the whole controller mpc_step (firmware_sim.pil.step),
+    solve the QP solver mpc_solve on closed-loop states."""
     import numpy as np  # noqa: PLC0415
 
     from codegen.robot import ConfigError  # noqa: PLC0415
     from codegen.targets import get_target  # noqa: PLC0415
 
-    from firmware_sim.pil.cross import Bounds, build_firmware, cross_build, size_report, target_machine, violations  # noqa: PLC0415,E501
-    from firmware_sim.pil.protocol import INSTRUCTIONS_PER_TICK  # noqa: PLC0415
-    from firmware_sim.solver import load, obtain  # noqa: PLC0415
+    from firmware_sim.pil.cross import Bounds, target_machine, violations  # noqa: PLC0415
 
+    from .flown import check_flies_on, flown_solver  # noqa: PLC0415
     from .worst import exact_error, hardest_sample, instructions_at_cap, scenario_samples  # noqa: PLC0415
 
     say = progress or (lambda msg: None)
@@ -209,35 +235,14 @@ def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int = 5
     if solver is not None:
         check_flies_on(solver, target)
         config = solver.config
+    if resolve_mode(mode, config) == "step":
+        from .step import run_step_experiment  # noqa: PLC0415
+        return run_step_experiment(config, target, samples, float_type, build_dir, tolerance, bounds, say, solver,
+                                   scenario)
     most = max_samples(config)
     if scenario is None and not 1 <= samples <= most:
         raise ConfigError(f"--samples {samples}: must be between 1 and {most}")
-    scratch = None
-    if build_dir is None:
-        scratch = Path(tempfile.mkdtemp(prefix="mpcgen-pil-"))
-        build_dir = scratch
-    loaded = []
-    try:
-        if solver is None:
-            say(f"generating and cross-compiling for {target.name}")
-            build, _ = cross_build(config, target.name, build_dir, float_type)
-            flown = load(build.solver_dir)
-            loaded.append(flown)
-        else:
-            say(f"cross-compiling {solver.folder} for {target.name}")
-            flown = solver
-            build = build_firmware(solver.folder, Path(build_dir) / "build", target_name=target.name)
-        size = size_report(build)
-        if build.layout.double:
-            host64 = flown.solver
-        else:
-            say("generating the float64 twin of the solver (same problem and settings) for the reference")
-            twin = obtain(same_settings(config, flown.settings), "double", tag="pil")
-            loaded.append(twin)
-            if not same_problem(twin.problem, flown.problem):
-                raise ConfigError(f"{flown.folder}: its recorded robot file no longer gives its problem "
-                                  "(another mpcgen version?): regenerate the folder")
-            host64 = twin.solver
+    with flown_solver(config, target, float_type, build_dir, solver, say) as (build, size, flown, host64, build_dir):
         say("flying the closed loop on the host (float64) for the test states")
         chosen = (closed_loop_samples(config, flown.problem, host64, samples) if scenario is None
                   else scenario_samples(config, flown.problem, host64, scenario, samples))
@@ -250,7 +255,7 @@ def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int = 5
         hard = hardest_sample(on_target.record.iterations, on_target.instructions)
         say(f"running sample {hard} to the iteration cap on QEMU")
         at_cap = instructions_at_cap(config, flown.settings, target.name, size.float_type, chosen, hard, digest,
-                                     Path(build_dir) / "at_cap")
+                                     build_dir / "at_cap")
         capped = np.flatnonzero(on_target.record.iterations >= at_cap["max_iter"])
         if capped.size:       # a solve of the flown build itself reached the cap: its checks are all in it
             worst = int(capped[np.argmax(on_target.instructions[capped])])
@@ -259,38 +264,14 @@ def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int = 5
         at_cap["instructions"] = max([at_cap["instructions"]] + [float(on_target.instructions[k]) for k in capped])
         say("solving every sample's QP exactly (DAQP) for the error against the optimum")
         exact = exact_error(prob, chosen, on_target.record.u, tolerance)
-    finally:
-        for item in loaded:
-            item.close()
-        if scratch is not None:
-            shutil.rmtree(scratch, ignore_errors=True)
     result = compare(on_target, on_host, tolerance)
-    over = violations(size, bounds)
-    failures = list(over)
-    if result["commands_over_tolerance"]:
-        failures.append(f"{result['commands_over_tolerance']} commands differ from the host float64 solver "
-                        f"by more than {tolerance:g} N (max {result['max_abs_diff']:.3g} N)")
-    if result["status_mismatches_off_cap"]:
-        failures.append(f"{result['status_mismatches_off_cap']} statuses differ from the host float64 solver "
-                        "(other than at the iteration cap)")
-    if (on_target.record.status != same.status).any():
-        failures.append(f"{int((on_target.record.status != same.status).sum())} statuses differ from the host's "
-                        f"{size.float_type} build of the same solver")
+    failures = violations(size, bounds) + command_failures(result, on_target, same, tolerance, size.float_type)
     its = on_target.record.iterations
     same_diff = np.abs(on_target.record.u - same.u)
     if stack_over := [v for v in (at_cap["stack_bytes"],) if v > bounds.stack_bytes]:
         failures.append(f"the solve at the cap used {stack_over[0]} B of stack (bound {bounds.stack_bytes} B)")
     return {
-        "target": target.name,
-        "machine": build.machine,
-        "float": size.float_type,
-        "robot": config.robot.name,
-        "solver": {"folder": None if solver is None else str(solver.folder),
-                   "generated": solver is None, "data_sha256": flown.extra["document"]["data_sha256"]},
-        "horizon": prob.horizon,
-        "samples": len(chosen),
-        "scenario": scenario,
-        "sample_runs": chosen.origin,
+        **report_head(target, build, size, config, solver, flown, "solve", chosen, scenario),
         "instructions_at_cap": at_cap["instructions"],
         "at_cap": at_cap,
         "compared_with": "the host's generated C in float64: same settings, samples, order and warm start",
@@ -306,6 +287,50 @@ def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int = 5
             "status_mismatches": int((on_target.record.status != same.status).sum()),
         },
         "exact_optimum": exact,
+        **report_tail(target, flown, size, bounds, on_target, on_host),
+    }
+
+
+def command_failures(result: dict, on_target: TargetRun, same: SolveRecord, tolerance: float, float_type: str):
+    """Failures of the board's commands and statuses against the host builds."""
+    failures = []
+    if result["commands_over_tolerance"]:
+        failures.append(f"{result['commands_over_tolerance']} commands differ from the host float64 solver "
+                        f"by more than {tolerance:g} N (max {result['max_abs_diff']:.3g} N; "
+                        f"{result['commands_over_tolerance_at_cap']} of them where a solve stopped at the "
+                        "iteration cap)")
+    if result["status_mismatches_off_cap"]:
+        failures.append(f"{result['status_mismatches_off_cap']} statuses differ from the host float64 solver "
+                        "(other than at the iteration cap)")
+    if (on_target.record.status != same.status).any():
+        failures.append(f"{int((on_target.record.status != same.status).sum())} statuses differ from the host's "
+                        f"{float_type} build of the same solver")
+    return failures
+
+
+def report_head(target, build, size, config, solver, flown, mode: str, chosen, scenario) -> dict:
+    return {
+        "target": target.name,
+        "machine": build.machine,
+        "float": size.float_type,
+        "mode": mode,
+        "robot": config.robot.name,
+        "solver": {"folder": None if solver is None else str(solver.folder),
+                   "generated": solver is None, "data_sha256": flown.extra["document"]["data_sha256"]},
+        "horizon": flown.problem.horizon,
+        "samples": len(chosen),
+        "scenario": scenario,
+        "sample_runs": chosen.origin,
+    }
+
+
+def report_tail(target, flown, size, bounds, on_target: TargetRun, on_host: SolveRecord) -> dict:
+    """Iterations, instructions, memory and the per-sample records of either mode."""
+    import numpy as np  # noqa: PLC0415
+
+    from firmware_sim.pil.protocol import INSTRUCTIONS_PER_TICK  # noqa: PLC0415
+    its = on_target.record.iterations
+    return {
         "iterations": {"median": float(np.median(its)), "max": int(its.max())},
         "max_iter": int(flown.settings["max_iter"]),
         "instructions": instruction_summary(on_target.instructions, its),
@@ -329,45 +354,6 @@ def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int = 5
     }
 
 
-def same_settings(config, settings: dict):
-    """The robot config with rho fixed to what the target's generation chose (``settings``: the
-    folder's recorded ones) and the target's iteration cap (derived from its budget), so the
-    float64 twin has exactly the target's settings, untuned."""
-    config = config.replace("solver", max_iter=int(settings["max_iter"]))
-    if config.solver.rho != "auto":
-        return config
-    return config.replace("solver", rho=[settings["rho_input"], settings["rho_state"]])
-
-
-def same_problem(a, b) -> bool:
-    """Every array and number of two MpcProblems equal, bit for bit."""
-    import dataclasses  # noqa: PLC0415
-
-    import numpy as np  # noqa: PLC0415
-    return all(np.array_equal(getattr(a, f.name), getattr(b, f.name)) if isinstance(getattr(a, f.name), np.ndarray)
-               else getattr(a, f.name) == getattr(b, f.name) for f in dataclasses.fields(a))
-
-
-def check_flies_on(solver, target) -> None:
-    """One line when a loaded folder cannot run on ``target`` as it is."""
-    from codegen.robot import ConfigError  # noqa: PLC0415
-
-    from firmware_sim.pil.cross import PREFIX  # noqa: PLC0415
-    doc = solver.extra["document"]
-    if solver.config is None:
-        raise ConfigError(f"--solver {solver.folder}: records no robot file (rendered from a bare problem): "
-                          "no closed loop to take the test states from")
-    if doc["prefix"] != PREFIX:
-        raise ConfigError(f"--solver {solver.folder}: prefix {doc['prefix']}; the PIL firmware calls {PREFIX}_solve: "
-                          f"generate with --prefix {PREFIX}")
-    if doc["float"] == "double" and target.float == "float":
-        from codegen.targets import TARGETS  # noqa: PLC0415
-        others = [t.name for t in TARGETS.values() if t.float == "double" and t.qemu_machine]
-        raise ConfigError(f"--solver {solver.folder}: a double solver, and {target.name}'s FPU is single precision "
-                          f"(double would run in software): generate it with --float float"
-                          + (f", or use --target {' or '.join(others)}" if others else ""))
-
-
 def add_pil_arguments(p: argparse.ArgumentParser) -> None:
     from codegen.cli import add_robot_arguments  # noqa: PLC0415
 
@@ -379,12 +365,17 @@ def add_pil_arguments(p: argparse.ArgumentParser) -> None:
                                     f"folder's target if it is a board, else {DEFAULT_TARGET})")
     p.add_argument("--float", dest="float_type", choices=("float", "double"),
                    help="float type on the target (default: the target's: float on cortex-m4f, double on cortex-m7)")
+    p.add_argument("--mode", choices=MODES, default=None,
+                   help="step: the whole controller mpc_step (estimator, delay compensation, QP) on the measurements "
+                        "of a SIL flight (tracking + cutting_z); solve: the QP solver mpc_solve on closed-loop states "
+                        "(tracking + pulse), with the cost at the cap and the exact optimum (default: step when the "
+                        "robot file enables [estimator], else solve)")
     p.add_argument("--samples", type=int, default=None, metavar="N",
                    help="closed-loop states to run (default 50; with --scenario: the whole flight, "
                         "N = its first N steps)")
     p.add_argument("--scenario", metavar="NAME",
                    help="run every step of this scenario's flight in order (e.g. sawing, tracking) instead of "
-                        "tracking from take-off + pulse")
+                        "the mode's two runs")
     p.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCE_N, metavar="NEWTON",
                    help=f"largest allowed |u_target - u_host| (default {DEFAULT_TOLERANCE_N:g} N)")
     p.add_argument("--build-dir", metavar="DIR", help="keep the generated solver and firmware here (default: a temporary folder)")
@@ -421,13 +412,13 @@ def run_pil(args: argparse.Namespace) -> int:
     if args.solver is None:
         report = run_pil_experiment(config_from_args(args), args.target or DEFAULT_TARGET, samples,
                                     args.float_type, args.build_dir, args.tolerance, bounds, progress=say,
-                                    scenario=args.scenario)
+                                    scenario=args.scenario, mode=args.mode)
     else:
         with from_args(args, args.float_type) as solver:
             target = args.target or folder_board(solver.extra["document"]["target"]) or DEFAULT_TARGET
             print(f"pil: flying {solver.folder} on {target}", flush=True)
             report = run_pil_experiment(None, target, samples, None, args.build_dir, args.tolerance,
-                                        bounds, progress=say, solver=solver, scenario=args.scenario)
+                                        bounds, progress=say, solver=solver, scenario=args.scenario, mode=args.mode)
     write_json(args.json, report)
     print(summary(report))
     for failure in report["failures"]:
@@ -444,21 +435,31 @@ def folder_board(target_name: str) -> str | None:
 def summary(report: dict) -> str:
     """What `mpcgen pil` prints: the verdict and the numbers behind it."""
     ins, its, same = report["instructions"], report["iterations"], report["same_precision"]
+    step = report.get("mode") == "step"
     per_it = f" ({ins['per_iteration']:.0f} per ADMM iteration)" if "per_iteration" in ins else ""
     same_text = (f"bit-identical to the host's {same['float']} build" if same["identical_commands"]
                  else f"max {same['max_abs_diff']:.2e} N from the host's {same['float']} build")
-    return "\n".join([
-        f"pil {report['target']} ({report['float']} on QEMU {report['machine']}), {report['samples']} closed-loop "
-        f"solves: {'PASSED' if report['passed'] else 'FAILED'}",
+    runs = " + ".join(r["scenario"] for r in report["sample_runs"])
+    lines = [
+        f"pil {report['target']} ({report['float']} on QEMU {report['machine']}), {report['samples']} "
+        + (f"mpc_step samples ({runs}, the estimator on the board)" if step else "closed-loop solves")
+        + f": {'PASSED' if report['passed'] else 'FAILED'}",
         f"  commands  max |u_target - u_host64| {report['max_abs_diff']:.2e} N (tolerance {report['tolerance_n']:g} N), "
         f"status mismatches {report['status_mismatches']} ({report['status_mismatches_off_cap']} other than at the "
         f"cap {report['max_iter']}); {same_text}",
-        f"  per solve iterations median {its['median']:g} max {its['max']}; instructions median {ins['median']:.0f} "
-        f"max {ins['max']:.0f}{per_it}",
-        f"  at the cap {report['instructions_at_cap']:.0f} instructions ({report['at_cap']['iterations']} iterations, "
-        f"sample {report['at_cap']['sample']}); vs the exact optimum max "
-        + (f"{report['exact_optimum']['max_abs_diff']:.2e} N" if report['exact_optimum']['max_abs_diff'] is not None
-           else "n/a") + f" ({report['exact_optimum']['commands_over_tolerance']} over tolerance)",
-        f"  memory    flash {report['flash_bytes']} B, RAM {report['ram_bytes']} B, stack {report['stack_bytes']} B "
-        f"(painted on the target: {report['stack_measured_bytes']} B)",
-    ])
+        f"  per {'step' if step else 'solve'} iterations median {its['median']:g} max {its['max']}; instructions "
+        f"median {ins['median']:.0f} max {ins['max']:.0f}{per_it}",
+    ]
+    if step:
+        d = report["disturbance_estimate"]
+        lines.append(f"  estimate  max |d_target - d_host64| {d['max_abs_diff_nm']:.2e} N m (estimates up to "
+                     f"{d['max_abs_estimate_nm']:.3g} N m)")
+    else:
+        lines.append(
+            f"  at the cap {report['instructions_at_cap']:.0f} instructions ({report['at_cap']['iterations']} "
+            f"iterations, sample {report['at_cap']['sample']}); vs the exact optimum max "
+            + (f"{report['exact_optimum']['max_abs_diff']:.2e} N" if report['exact_optimum']['max_abs_diff'] is not None
+               else "n/a") + f" ({report['exact_optimum']['commands_over_tolerance']} over tolerance)")
+    lines.append(f"  memory    flash {report['flash_bytes']} B, RAM {report['ram_bytes']} B, stack "
+                 f"{report['stack_bytes']} B (painted on the target: {report['stack_measured_bytes']} B)")
+    return "\n".join(lines)
