@@ -31,5 +31,5 @@ PIL_WORST_OUT ?= $(OUT)/pil-worst
 pil-worst: $(STAMP)
 	mkdir -p $(PIL_WORST_OUT)
 	set -e; for h in 10 20 30; do for s in tracking sawing; do for t in cortex-m4f cortex-m7; do \
-	  OPENBLAS_NUM_THREADS=1 $(BIN)/mpcgen pil --target $$t --horizon $$h --scenario $$s \
+	  OPENBLAS_NUM_THREADS=1 $(BIN)/mpcgen pil --mode solve --target $$t --horizon $$h --scenario $$s \
 	    --json $(PIL_WORST_OUT)/$$t-$$s-H$$h.json; done; done; done

@@ -3,12 +3,15 @@
 #   make cross [TARGET=cortex-m4f|cortex-m7]   generate for TARGET into $(OUT)/cross/TARGET,
 #       build libmpc.a + the PIL firmware (arm-none-eabi-gcc -Wall -Wextra -Werror), print the
 #       flash / RAM / stack report and fail above CROSS_MAX_FLASH / _RAM / _STACK (bytes)
-#   make pil [TARGET=...] [PIL_SAMPLES=50]     run the solver on QEMU on closed-loop states and
-#       compare with the host float64 solver; report in $(OUT)/pil/TARGET.json
+#   make pil [TARGET=...] [PIL_SAMPLES=50] [PIL_MODE=step|solve]   run the controller on QEMU
+#       (step: mpc_step on a SIL flight's measurements, the default with [estimator]; solve:
+#       mpc_solve on closed-loop states) and compare with the host float64 build; report in
+#       $(OUT)/pil/TARGET.json
 CROSS_MAX_FLASH ?= 131072
 CROSS_MAX_RAM ?= 32768
 CROSS_MAX_STACK ?= 1024
 PIL_SAMPLES ?= 50
+PIL_MODE ?=
 CROSS_DIR = $(OUT)/cross/$(TARGET)
 CROSS_BOUNDS = --max-flash $(CROSS_MAX_FLASH) --max-ram $(CROSS_MAX_RAM) --max-stack $(CROSS_MAX_STACK)
 CROSS_TOOLCHAIN_CHECK = command -v arm-none-eabi-gcc >/dev/null 2>&1 || { echo "make: arm-none-eabi-gcc not found: install the Debian packages gcc-arm-none-eabi libnewlib-arm-none-eabi"; exit 1; }
@@ -24,7 +27,7 @@ cross: $(STAMP)
 pil: $(STAMP)
 	@$(CROSS_TOOLCHAIN_CHECK)
 	@$(PIL_QEMU_CHECK)
-	$(BIN)/mpcgen pil --target $(TARGET) --samples $(PIL_SAMPLES) $(CROSS_BOUNDS) \
+	$(BIN)/mpcgen pil --target $(TARGET) $(if $(PIL_MODE),--mode $(PIL_MODE)) --samples $(PIL_SAMPLES) $(CROSS_BOUNDS) \
 		--build-dir $(OUT)/pil/$(TARGET) --json $(OUT)/pil/$(TARGET).json
 
 # make target-costs [TARGET_COSTS_ARGS="--target cortex-m4f --horizons 10,20,30"]: measure the

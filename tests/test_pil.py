@@ -157,10 +157,11 @@ def test_mpcgen_pil_end_to_end(tmp_path, generated, capsys):
     parser = argparse.ArgumentParser()
     add_pil_arguments(parser)
     out = tmp_path / "pil.json"
-    args = parser.parse_args(["--robot", str(robot), "--samples", "4", "--json", str(out)])
+    args = parser.parse_args(["--robot", str(robot), "--mode", "solve", "--samples", "4", "--json", str(out)])
     assert run_pil(args) == 0
     report = json.loads(out.read_text())
     assert report["passed"] and report["target"] == "cortex-m4f" and report["samples"] == 4
+    assert report["mode"] == "solve"
     assert report["max_abs_diff"] <= 1e-2 and report["status_mismatches_off_cap"] == 0
     assert report["same_precision"]["status_mismatches"] == 0
     assert report["same_precision"]["identical_commands"]
@@ -184,7 +185,7 @@ def test_mpcgen_pil_scenario_and_cost_at_the_cap(tmp_path, generated, capsys):
     parser = argparse.ArgumentParser()
     add_pil_arguments(parser)
     out = tmp_path / "pil.json"
-    args = parser.parse_args(["--robot", str(robot), "--horizon", "10", "--scenario", "sawing", "--samples", "8",
+    args = parser.parse_args(["--robot", str(robot), "--mode", "solve", "--horizon", "10", "--scenario", "sawing", "--samples", "8",
                               "--json", str(out)])
     assert run_pil(args) == 0
     report = json.loads(out.read_text())

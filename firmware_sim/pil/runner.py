@@ -452,8 +452,18 @@ def summary(report: dict) -> str:
     ]
     if step:
         d = report["disturbance_estimate"]
+        ex = report["exact_optimum"]
         lines.append(f"  estimate  max |d_target - d_host64| {d['max_abs_diff_nm']:.2e} N m (estimates up to "
                      f"{d['max_abs_estimate_nm']:.3g} N m)")
+        if report["at_cap_samples"]:
+            lines.append(f"  at the cap {report['at_cap_samples']} steps stopped at the cap {report['max_iter']}: "
+                         f"max |u_target - u_host64| there {report['max_abs_diff_at_cap']:.2e} N, elsewhere "
+                         + (f"{report['max_abs_diff_off_cap']:.2e} N" if report["max_abs_diff_off_cap"] is not None
+                            else "n/a"))
+        if ex["max_abs_diff"] is not None:
+            lines.append(f"  optimum   vs the exact optimum of each step's QP max {ex['max_abs_diff']:.2e} N ("
+                         + (f"off the cap {ex['max_abs_diff_off_cap']:.2e} N, " if ex["max_abs_diff_off_cap"]
+                            is not None else "") + f"{ex['commands_over_tolerance']} over tolerance)")
     else:
         lines.append(
             f"  at the cap {report['instructions_at_cap']:.0f} instructions ({report['at_cap']['iterations']} "

@@ -117,8 +117,9 @@ def step_samples(config, prob, host_solver, count: int | None, scenario_name: st
                        reset=np.array(reset), flight_u=np.array(u, dtype=float), origin=runs)
 
 
-def replay_steps_on_host(solver, samples: StepSamples):
-    """(SolveRecord, d (S, nd)) of the samples through a host CompiledSolver's ``step``."""
+def replay_steps_on_host(solver, samples: StepSamples, qps: list | None = None):
+    """(SolveRecord, d (S, nd)) of the samples through a host CompiledSolver's ``step``; ``qps``:
+    a list that receives each step's QP (``last_qp``: x0, u_target, d, deviations)."""
     import numpy as np  # noqa: PLC0415
 
     from .runner import SolveRecord  # noqa: PLC0415
@@ -132,7 +133,38 @@ def replay_steps_on_host(solver, samples: StepSamples):
         status.append(info.status)
         its.append(info.iterations)
         d.append(solver.disturbance())
+        if qps is not None:
+            qps.append(solver.last_qp())
     return SolveRecord(u=np.array(u), status=np.array(status), iterations=np.array(its)), np.array(d)
+
+
+def exact_step_error(prob, Ed, samples: StepSamples, qps: list, u_target, at_cap, tolerance: float) -> dict:
+    """|u_target − u*| of the board's commands against the exact optimum of the QP each step
+    solved (``qps``: from the host build the board matches bit for bit; OSQP eps 1e-10,
+    polished, as the SIL's cross-check solves the offset-free QP)."""
+    import numpy as np  # noqa: PLC0415
+
+    from codegen.condense import condense  # noqa: PLC0415
+
+    from firmware_sim.sil.loop import OsqpOracle  # noqa: PLC0415
+    oracle = OsqpOracle(condense(prob), eps=1e-10)
+    err = np.full(len(samples), np.nan)
+    for k, ((x0, ut, d), ref) in enumerate(zip(qps, samples.ref)):
+        V, _, _ = oracle.solve(x0, ref - prob.x_trim, (ut, ut @ prob.B.T + np.asarray(Ed) @ d))
+        if V is not None:
+            err[k] = np.abs(np.asarray(u_target[k]) - prob.u_trim - (V[0] + ut[0])).max()
+    ok = np.isfinite(err)
+    at_cap = np.asarray(at_cap, dtype=bool)
+
+    def worst(mask):
+        return float(err[mask & ok].max()) if (mask & ok).any() else None
+    return {"max_abs_diff": worst(np.ones_like(ok)), "max_abs_diff_at_cap": worst(at_cap),
+            "max_abs_diff_off_cap": worst(~at_cap),
+            "worst_sample": int(np.nanargmax(err)) if ok.any() else None,
+            "commands_over_tolerance": int((err[ok] > tolerance).sum()),
+            "unsolved_samples": [int(k) for k in np.flatnonzero(~ok)],
+            "reference": "OSQP (eps 1e-10, polished) on each step's offset-free QP as the board solved it "
+                         "(x0, input targets and disturbance of the host build it matches bit for bit)"}
 
 
 def run_steps_on_target(build, samples: StepSamples, timeout_s: float | None = None):
@@ -198,6 +230,8 @@ def run_step_experiment(config, target, samples: int | None, float_type: str | N
 
     from firmware_sim.pil.cross import violations  # noqa: PLC0415
 
+    from codegen.admm import MAX_ITER  # noqa: PLC0415
+
     from .flown import flown_solver  # noqa: PLC0415
     from .runner import command_failures, compare, report_head, report_tail  # noqa: PLC0415
     ts = config.mpc.ts
@@ -213,7 +247,11 @@ def run_step_experiment(config, target, samples: int | None, float_type: str | N
         say(f"running {len(chosen)} mpc_step samples on QEMU {build.machine}")
         on_target, d_target = run_steps_on_target(build, chosen)
         on_host, d_host = replay_steps_on_host(host64, chosen)
-        same, d_same = ((on_host, d_host) if build.layout.double else replay_steps_on_host(flown.solver, chosen))
+        qps: list = []
+        same, d_same = replay_steps_on_host(flown.solver if not build.layout.double else host64, chosen, qps)
+        at_cap = (on_target.record.status == MAX_ITER) | (on_host.status == MAX_ITER)
+        say("solving every step's QP exactly (OSQP) for the error against the optimum")
+        exact = exact_step_error(flown.problem, host64.Ed, chosen, qps, on_target.record.u, at_cap, tolerance)
     result = compare(on_target, on_host, tolerance)
     failures = violations(size, bounds) + command_failures(result, on_target, same, tolerance, size.float_type)
     part = step_report(chosen, on_target, d_target, on_host, d_host, same, d_same, size.float_type)
@@ -228,6 +266,7 @@ def run_step_experiment(config, target, samples: int | None, float_type: str | N
         "failures": failures,
         **result,
         **{k: v for k, v in part.items() if k != "per_sample_step"},
+        "exact_optimum": exact,
         "delay_steps": int(host64.delay_steps),
         **report_tail(target, flown, size, bounds, on_target, on_host),
         "per_sample_step": part["per_sample_step"],
