@@ -132,3 +132,17 @@ def test_mode_defaults_and_refusals(tuned_config):
     assert proc.stderr.strip().splitlines() == [
         "mpcgen: error: --mode step: the robot file's [estimator] is not enabled, so the solver has no mpc_step: "
         "enable it or use --mode solve"]
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "known generator bug, templates/mpc_step.c.j2 box_least_squares: the input target's Hessian "
+    "T'(Ed'M Ed)T is rank 3 of 6 plus a 1e-9 relative regularisation, so its float32 LDL meets a "
+    "pivot <= 0 and the target returns 0 (hover) whenever the least-norm target leaves the rotor "
+    "box: tracking from step 27 on the M4F; float64 is fine. Remove this marker with the fix."))
+def test_float32_controller_keeps_the_float64_input_targets(tuned_config, tmp_path):
+    """Over the first 40 steps of tracking the board's QPs have the host float64's input targets
+    and its commands are the host float64's within the tolerance (off the iteration cap)."""
+    r = run_pil_experiment(tuned_config, "cortex-m4f", 40, build_dir=tmp_path, scenario="tracking")
+    assert r["same_precision"]["identical_commands"]            # the board is its host build regardless
+    assert r["qp_difference"]["input_target_steps_over_tolerance"] == 0
+    assert r["max_abs_diff_off_cap"] <= TOLERANCE_N

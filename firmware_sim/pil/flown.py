@@ -7,10 +7,12 @@ from pathlib import Path
 
 
 @contextmanager
-def flown_solver(config, target, float_type, build_dir, solver, say):
+def flown_solver(config, target, float_type, build_dir, solver, say, host_cap: bool = False):
     """Yields (build, size report, flown LoadedSolver, host float64 CompiledSolver, build folder):
     the solver generated for ``target`` into ``build_dir``/solver (or the loaded ``solver``)
-    cross-built, and its float64 twin (same problem and settings).  Cleans up on exit."""
+    cross-built, and its float64 twin (same problem and settings; ``host_cap``: with the robot
+    file's host iteration cap instead of the board's, i.e. the converged float64 controller the
+    SIL flies).  Cleans up on exit."""
     import shutil  # noqa: PLC0415
     import tempfile  # noqa: PLC0415
 
@@ -33,11 +35,11 @@ def flown_solver(config, target, float_type, build_dir, solver, say):
             flown = solver
             build = build_firmware(solver.folder, Path(build_dir) / "build", target_name=target.name)
         size = size_report(build)
-        if build.layout.double:
+        if build.layout.double and not host_cap:
             host64 = flown.solver
         else:
             say("generating the float64 twin of the solver (same problem and settings) for the reference")
-            twin = obtain(same_settings(config, flown.settings), "double", tag="pil")
+            twin = obtain(same_settings(config, flown.settings, keep_cap=host_cap), "double", tag="pil")
             loaded.append(twin)
             if not same_problem(twin.problem, flown.problem):
                 raise ConfigError(f"{flown.folder}: its recorded robot file no longer gives its problem "
@@ -51,11 +53,12 @@ def flown_solver(config, target, float_type, build_dir, solver, say):
             shutil.rmtree(scratch, ignore_errors=True)
 
 
-def same_settings(config, settings: dict):
+def same_settings(config, settings: dict, keep_cap: bool = False):
     """The robot config with rho fixed to what the target's generation chose (``settings``: the
     folder's recorded ones) and the target's iteration cap (derived from its budget), so the
-    float64 twin has exactly the target's settings, untuned."""
-    config = config.replace("solver", max_iter=int(settings["max_iter"]))
+    float64 twin has exactly the target's settings, untuned (``keep_cap``: the config's own cap)."""
+    if not keep_cap:
+        config = config.replace("solver", max_iter=int(settings["max_iter"]))
     if config.solver.rho != "auto":
         return config
     return config.replace("solver", rho=[settings["rho_input"], settings["rho_state"]])

@@ -138,6 +138,25 @@ def replay_steps_on_host(solver, samples: StepSamples, qps: list | None = None):
     return SolveRecord(u=np.array(u), status=np.array(status), iterations=np.array(its)), np.array(d)
 
 
+def qp_difference(qps, qps64, tolerance: float) -> dict:
+    """What the board's QPs (``qps``: the host build it matches bit for bit) and the host float64's
+    differ in, step by step: initial state (the delay-compensated estimate), input targets and
+    disturbance.  A command difference with equal QPs is the solver's; with different targets
+    it is the controller's."""
+    import numpy as np  # noqa: PLC0415
+    x0, ut, d = (np.array([q[i] for q in qps]) for i in range(3))
+    x64, ut64, d64 = (np.array([q[i] for q in qps64]) for i in range(3))
+    dut = np.abs(ut - ut64).reshape(len(qps), -1).max(axis=1)
+    over = np.flatnonzero(dut > tolerance)
+    return {"initial_state_max_abs_diff": float(np.abs(x0 - x64).max()),
+            "input_target_max_abs_diff_n": float(dut.max()),
+            "input_target_steps_over_tolerance": int(over.size),
+            "input_target_first_over_tolerance": int(over[0]) if over.size else None,
+            "disturbance_max_abs_diff_nm": float(np.abs(d - d64).max()),
+            "compared": "last_qp() after each step: the board's QP (its host build, bit-identical) against the host "
+                        "float64's; x0 in the model's units, input targets N over the horizon, d N m"}
+
+
 def exact_step_error(prob, Ed, samples: StepSamples, qps: list, u_target, at_cap, tolerance: float) -> dict:
     """|u_target − u*| of the board's commands against the exact optimum of the QP each step
     solved (``qps``: from the host build the board matches bit for bit; OSQP eps 1e-10,
@@ -239,28 +258,37 @@ def run_step_experiment(config, target, samples: int | None, float_type: str | N
         raise ConfigError(f"--samples {samples}: must be between 1 and {max_step_samples(ts)}")
     if scenario is not None and samples is not None and not 1 <= samples <= _scenario_steps(scenario, ts):
         raise ConfigError(f"--samples {samples}: scenario {scenario} has {_scenario_steps(scenario, ts)} steps")
-    with flown_solver(config, target, float_type, build_dir, solver, say) as (build, size, flown, host64, _):
+    with flown_solver(config, target, float_type, build_dir, solver, say, host_cap=True) as (build, size, flown,
+                                                                                            host64, _):
         if not build.layout.nd or not host64.has_step:
             raise ConfigError(f"{flown.folder}: generated without [estimator]: no mpc_step; use --mode solve")
         say("flying the closed loop on the host (float64 mpc_step) for the measurements")
         chosen = step_samples(config, flown.problem, host64, samples, scenario)
         say(f"running {len(chosen)} mpc_step samples on QEMU {build.machine}")
         on_target, d_target = run_steps_on_target(build, chosen)
-        on_host, d_host = replay_steps_on_host(host64, chosen)
+        qps64: list = []
+        on_host, d_host = replay_steps_on_host(host64, chosen, qps64)
         qps: list = []
-        same, d_same = replay_steps_on_host(flown.solver if not build.layout.double else host64, chosen, qps)
+        same, d_same = replay_steps_on_host(flown.solver, chosen, qps)
         at_cap = (on_target.record.status == MAX_ITER) | (on_host.status == MAX_ITER)
         say("solving every step's QP exactly (OSQP) for the error against the optimum")
         exact = exact_step_error(flown.problem, host64.Ed, chosen, qps, on_target.record.u, at_cap, tolerance)
     result = compare(on_target, on_host, tolerance)
     failures = violations(size, bounds) + command_failures(result, on_target, same, tolerance, size.float_type)
     part = step_report(chosen, on_target, d_target, on_host, d_host, same, d_same, size.float_type)
+    part["qp_difference"] = qp_difference(qps, qps64, tolerance)
+    if part["qp_difference"]["input_target_steps_over_tolerance"]:
+        q = part["qp_difference"]
+        failures.append(f"the QP's input targets differ from the host float64's by more than {tolerance:g} N on "
+                        f"{q['input_target_steps_over_tolerance']} steps (max {q['input_target_max_abs_diff_n']:.3g} N, "
+                        f"first at sample {q['input_target_first_over_tolerance']})")
     if not part["flight_replay"]["all_identical"]:
         failures.append("the host float64 mpc_step, replayed from take-off, did not reproduce the flight's commands")
     return {
         **report_head(target, build, size, config, solver, flown, "step", chosen, scenario),
-        "compared_with": "the host's generated C in float64, mpc_step on the same measurements, references, order "
-                         "and resets (estimator state carried on each side)",
+        "compared_with": "the host's generated C in float64 with the robot file's host iteration cap (the converged "
+                         "controller the SIL flies; same problem and rho), mpc_step on the same measurements, "
+                         "references, order and resets (estimator state carried on each side)",
         "tolerance_n": tolerance,
         "passed": not failures,
         "failures": failures,
