@@ -8,9 +8,12 @@
 2. Send those (y, ref) to the board in order: each run starts with ``mpc_reset`` and
    ``mpc_estimator_reset``, after which the disturbance estimate and the buffer of sent commands
    evolve on the board, from the board's own commands, exactly as in flight.
-3. Replay the same sequence, same resets, through the host float64 ``mpc_step`` (and the host's
-   build in the board's float type) and compare commands (tolerance 1e-2 N), statuses and the
-   disturbance estimates.
+3. Replay the same sequence, same resets, through the host float64 ``mpc_step`` (the converged
+   controller the SIL flies: the robot file's host iteration cap, same problem and rho) and
+   through the host's build of the board's folder (same float type and cap: bit for bit), and
+   compare commands (tolerance 1e-2 N, at the board's cap and off it), statuses, disturbance
+   estimates and the QPs themselves (``mpc_last_qp``), and each command with the exact optimum of
+   the QP the board solved.
 
 The board and the host are fed the same y, not the same closed loop: the board's commands do
 not fly the plant, so a difference cannot grow through the plant, only through the estimator
