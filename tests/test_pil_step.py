@@ -84,8 +84,11 @@ def test_memory_at_h20_with_the_estimator(step_run):
     if horizon != 20:
         pytest.skip("issue 11's memory bar is at H = 20")
     assert r["flash_bytes"] <= 64 * 1024 and r["ram_bytes"] <= 16 * 1024
-    assert r["size_report"]["stack_chain"][0]["function"] == "mpc_step"        # the deepest public entry
-    assert 0 < r["stack_measured_bytes"] <= r["stack_bytes"] <= 1024
+    chain = r["size_report"]["step_stack_chain"]
+    assert chain[0]["function"] == "mpc_step" and r["stack_bytes"] == r["size_report"]["step_stack_bytes"]
+    assert r["stack_bytes"] == sum(c["frame_bytes"] for c in chain) >= r["size_report"]["stack_bytes"]
+    # the painted stack of the flown mpc_step calls: within the call-graph bound, and near it
+    assert 0.9 * r["stack_bytes"] <= r["stack_measured_bytes"] <= r["stack_bytes"] <= 1024
     assert 0 < r["instructions"]["median"] <= r["instructions"]["max"]
 
 

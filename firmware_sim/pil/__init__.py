@@ -6,6 +6,8 @@ run on QEMU's MPS2 emulation of it.
 - ``qemu``, ``protocol``: run the firmware (startup.S, pil_main.c) under QEMU with semihosting
   test vectors and an instruction clock;
 - ``runner``: ``mpcgen pil``, closed-loop states on the target compared with the host solver.
+- ``step``: ``mpcgen pil --mode step``, the whole controller ``mpc_step`` on a SIL flight's
+  measurements, the estimator state on the board; ``flown``: the flown folder and its float64 twin.
 """
 
 

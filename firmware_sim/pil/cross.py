@@ -5,7 +5,8 @@ for the target (its float type), build ``libmpc.a`` and the PIL firmware with ``
 (arm-none-eabi-gcc, the generated mpc.mk's -std=c99 -Wall -Wextra -pedantic, plus -Werror), then
 
 - flash = .text + .rodata (+ .data initial values), RAM = .data + .bss, of the solver library;
-- stack = the deepest chain from a public entry point over the call graph of
+- stack = the deepest chain from a public entry point of the solver (and, separately, of the
+  controller mpc_step with [estimator]) over the call graph of
   -fcallgraph-info=su (per-function frames of -fstack-usage); library calls gcc emits
   (memcpy, memmove, memset; libgcc) are sized from their code in the linked firmware;
 - ``arm-none-eabi-nm -u``: the library may need only memcpy, memmove and memset (gcc's
@@ -331,11 +332,16 @@ class SizeReport:
     stack_entry: str
     undefined: list[str]
     forbidden: list[str]
+    # the same for the controller's entries (mpc_step, ...; None without [estimator])
+    step_stack_bytes: int | None = None
+    step_stack_chain: list[tuple[str, int]] = field(default_factory=list)
 
     def to_json(self) -> dict:
         return {"target": self.target, "float": self.float_type, "flash_bytes": self.flash_bytes,
                 "ram_bytes": self.ram_bytes, "stack_bytes": self.stack_bytes, "sections": dict(self.sections),
                 "stack_chain": [{"function": f, "frame_bytes": b} for f, b in self.stack_chain],
+                "step_stack_bytes": self.step_stack_bytes,
+                "step_stack_chain": [{"function": f, "frame_bytes": b} for f, b in self.step_stack_chain],
                 "undefined_symbols": list(self.undefined)}
 
 
@@ -344,28 +350,37 @@ def size_report(build: FirmwareBuild) -> SizeReport:
     undefined, forbidden = undefined_symbols(build.library)
     graph = read_call_graph(sorted((build.build_dir / "solver").glob("*.ci")))
     code = code_call_graph(build.elf)
-    worst: tuple[int, list[tuple[str, int]]] = (-1, [])
-    entry_name = ""
-    for entry in PUBLIC_ENTRIES + (STEP_ENTRIES if build.layout.nd else ()):
-        name = f"{PREFIX}_{entry}"
-        if name not in graph.calls:
-            raise PilError(f"{build.library.name}: no {name} in the call graph")
-        depth = worst_stack(graph, name, code)
-        if depth[0] > worst[0]:
-            worst, entry_name = depth, name
+    def deepest(entries) -> tuple[tuple[int, list[tuple[str, int]]], str]:
+        worst: tuple[int, list[tuple[str, int]]] = (-1, [])
+        entry_name = ""
+        for entry in entries:
+            name = f"{PREFIX}_{entry}"
+            if name not in graph.calls:
+                raise PilError(f"{build.library.name}: no {name} in the call graph")
+            depth = worst_stack(graph, name, code)
+            if depth[0] > worst[0]:
+                worst, entry_name = depth, name
+        return worst, entry_name
+
+    worst, entry_name = deepest(PUBLIC_ENTRIES)
+    step = deepest(STEP_ENTRIES)[0] if build.layout.nd else (None, [])
     return SizeReport(
         target=build.target, float_type="double" if build.layout.double else "float", sections=sections,
         flash_bytes=sections["text"] + sections["rodata"] + sections["data"] + sections["other"],
         ram_bytes=sections["data"] + sections["bss"], stack_bytes=worst[0], stack_chain=worst[1],
-        stack_entry=entry_name, undefined=undefined, forbidden=forbidden)
+        stack_entry=entry_name, undefined=undefined, forbidden=forbidden, step_stack_bytes=step[0],
+        step_stack_chain=step[1])
 
 
-def violations(report: SizeReport, bounds: Bounds) -> list[str]:
+def violations(report: SizeReport, bounds: Bounds, step: bool = False) -> list[str]:
+    """What exceeds the bounds; ``step``: the stack of the controller's entries (mpc_step) too."""
     out = []
     for key, label in (("flash_bytes", "flash"), ("ram_bytes", "RAM"), ("stack_bytes", "stack")):
         have, limit = getattr(report, key), getattr(bounds, key)
         if have > limit:
             out.append(f"{label} {have} B exceeds the bound {limit} B")
+    if step and report.step_stack_bytes is not None and report.step_stack_bytes > bounds.stack_bytes:
+        out.append(f"stack of {PREFIX}_step {report.step_stack_bytes} B exceeds the bound {bounds.stack_bytes} B")
     if report.forbidden:
         soft = any(s.startswith(("__aeabi_d", "__aeabi_f")) for s in report.forbidden)
         out.append("the library needs " + ", ".join(report.forbidden) +
@@ -391,6 +406,9 @@ def format_report(report: SizeReport, bounds: Bounds) -> str:
              f"text {s['text']} + rodata {s['rodata']} + data {s['data']}{other}"),
         line("RAM", report.ram_bytes, bounds.ram_bytes, f"data {s['data']} + bss {s['bss']}"),
         line("stack", report.stack_bytes, bounds.stack_bytes, f"worst chain: {chain}"),
+        *([line("step", report.step_stack_bytes, bounds.stack_bytes, "stack of the controller, worst chain: "
+                + " -> ".join(f"{f} {b}" for f, b in report.step_stack_chain))]
+          if report.step_stack_bytes is not None else []),
         "  needs  " + (", ".join(report.undefined) if report.undefined else "nothing") +
         " from outside (nm -u); no heap, no other libc",
     ])
@@ -450,7 +468,7 @@ def main(argv: list[str] | None = None) -> int:
         print(format_report(report, bounds))
         if args.json:
             write_json(args.json, {**report.to_json(), "bounds": vars(bounds)})
-        failed = violations(report, bounds)
+        failed = violations(report, bounds, step=True)
     except (ConfigError, PilError) as err:
         print(f"cross: error: {err}", file=sys.stderr)
         return 2

@@ -324,8 +324,9 @@ def report_head(target, build, size, config, solver, flown, mode: str, chosen, s
     }
 
 
-def report_tail(target, flown, size, bounds, on_target: TargetRun, on_host: SolveRecord) -> dict:
-    """Iterations, instructions, memory and the per-sample records of either mode."""
+def report_tail(target, flown, size, bounds, on_target: TargetRun, on_host: SolveRecord, step: bool = False) -> dict:
+    """Iterations, instructions, memory and the per-sample records of either mode (``step``: the
+    stack of the controller's entries, mpc_step, which the step mode flies)."""
     import numpy as np  # noqa: PLC0415
 
     from firmware_sim.pil.protocol import INSTRUCTIONS_PER_TICK  # noqa: PLC0415
@@ -339,7 +340,7 @@ def report_tail(target, flown, size, bounds, on_target: TargetRun, on_host: Solv
         "board_clock_hz": target.clock_hz,
         "flash_bytes": size.flash_bytes,
         "ram_bytes": size.ram_bytes,
-        "stack_bytes": size.stack_bytes,
+        "stack_bytes": size.step_stack_bytes if step else size.stack_bytes,
         "stack_measured_bytes": on_target.measured_stack(),
         "stack_measured_note": "stack painting on the target, over the solves no SysTick interrupt landed on",
         "bounds": {"flash_bytes": bounds.flash_bytes, "ram_bytes": bounds.ram_bytes, "stack_bytes": bounds.stack_bytes},
@@ -368,7 +369,7 @@ def add_pil_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mode", choices=MODES, default=None,
                    help="step: the whole controller mpc_step (estimator, delay compensation, QP) on the measurements "
                         "of a SIL flight (tracking + cutting_z); solve: the QP solver mpc_solve on closed-loop states "
-                        "(tracking + pulse), with the cost at the cap and the exact optimum (default: step when the "
+                        "(tracking + pulse), with the cost of one solve at the iteration cap (default: step when the "
                         "robot file enables [estimator], else solve)")
     p.add_argument("--samples", type=int, default=None, metavar="N",
                    help="closed-loop states to run (default 50; with --scenario: the whole flight, "

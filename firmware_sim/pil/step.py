@@ -160,8 +160,8 @@ def qp_difference(qps, qps64, tolerance: float) -> dict:
                         "float64's; x0 in the model's units, input targets N over the horizon, d N m"}
 
 
-def exact_step_error(prob, Ed, samples: StepSamples, qps: list, u_target, at_cap, tolerance: float) -> dict:
-    """|u_target − u*| of the board's commands against the exact optimum of the QP each step
+def exact_step_error(prob, Ed, samples: StepSamples, qps: list, u_board, at_cap, tolerance: float) -> dict:
+    """|u_board − u*| of the board's commands against the exact optimum of the QP each step
     solved (``qps``: from the host build the board matches bit for bit; OSQP eps 1e-10,
     polished, as the SIL's cross-check solves the offset-free QP)."""
     import numpy as np  # noqa: PLC0415
@@ -174,7 +174,7 @@ def exact_step_error(prob, Ed, samples: StepSamples, qps: list, u_target, at_cap
     for k, ((x0, ut, d), ref) in enumerate(zip(qps, samples.ref)):
         V, _, _ = oracle.solve(x0, ref - prob.x_trim, (ut, ut @ prob.B.T + np.asarray(Ed) @ d))
         if V is not None:
-            err[k] = np.abs(np.asarray(u_target[k]) - prob.u_trim - (V[0] + ut[0])).max()
+            err[k] = np.abs(np.asarray(u_board[k]) - prob.u_trim - (V[0] + ut[0])).max()
     ok = np.isfinite(err)
     at_cap = np.asarray(at_cap, dtype=bool)
 
@@ -277,7 +277,7 @@ def run_step_experiment(config, target, samples: int | None, float_type: str | N
         say("solving every step's QP exactly (OSQP) for the error against the optimum")
         exact = exact_step_error(flown.problem, host64.Ed, chosen, qps, on_target.record.u, at_cap, tolerance)
     result = compare(on_target, on_host, tolerance)
-    failures = violations(size, bounds) + command_failures(result, on_target, same, tolerance, size.float_type)
+    failures = violations(size, bounds, step=True) + command_failures(result, on_target, same, tolerance, size.float_type)
     part = step_report(chosen, on_target, d_target, on_host, d_host, same, d_same, size.float_type)
     part["qp_difference"] = qp_difference(qps, qps64, tolerance)
     if part["qp_difference"]["input_target_steps_over_tolerance"]:
@@ -299,7 +299,7 @@ def run_step_experiment(config, target, samples: int | None, float_type: str | N
         **{k: v for k, v in part.items() if k != "per_sample_step"},
         "exact_optimum": exact,
         "delay_steps": int(host64.delay_steps),
-        **report_tail(target, flown, size, bounds, on_target, on_host),
+        **report_tail(target, flown, size, bounds, on_target, on_host, step=True),
         "per_sample_step": part["per_sample_step"],
         "instructions_note": "per mpc_step call: estimator update, delay prediction, input targets and the QP solve",
     }
