@@ -3,13 +3,17 @@ Cortex-M4F (QEMU mps2-an386), float32, the default robot with its [estimator].
 
 - a SIL flight's measurements (tracking from take-off, cutting_z around the saw's onset) run
   through mpc_step on the board, the estimator state evolving there, give the host float64
-  mpc_step's commands within 1e-2 N on every step no solve stopped at the board's iteration cap
-  (at the cap the two precisions return different unconverged iterates: reported apart, and the
-  run fails on them), and the host float32 build's commands and disturbance estimates bit for bit;
-- flash <= 64 KB and RAM <= 16 KB at H = 20 with the estimator; the stack bound covers mpc_step;
+  mpc_step's commands (the converged controller) within 1e-2 N on every step the board's solve
+  did not stop at its time-derived iteration cap (there its command is the best iterate within
+  the budget: reported apart, and the run fails on them), and the host float32 build's commands
+  and disturbance estimates bit for bit;
+- flash <= 64 KB and RAM <= 16 KB at H = 20 with the estimator; mpc_step's call-graph stack
+  bound holds and its painted stack comes near it;
+- against the exact optimum of the QP the board solved (OSQP): within 1e-2 N off the cap;
 - the comparison sees the estimator state: the same measurements with the estimator reset
   before every step give other commands;
-- firmware of a solver without [estimator] refuses step vectors; --mode defaults and refusals.
+- firmware of a solver without [estimator] refuses step vectors; --mode defaults and refusals;
+- (strict xfail, a known bug) the float32 controller keeps float64's input targets over 40 steps.
 
 Generation uses the rho the host fixture chose (no re-tuning), as tests/test_pil.py does."""
 import json
@@ -29,6 +33,7 @@ from firmware_sim.pil.protocol import MODE_STEP, solve_vectors
 from firmware_sim.pil.qemu import run_firmware
 from firmware_sim.pil.runner import resolve_mode, run_pil_experiment
 from firmware_sim.pil.step import replay_steps_on_host, run_steps_on_target, step_samples
+from firmware_sim.sil.scenarios import scenario
 from firmware_sim.solver import load
 
 SAMPLES = 24          # 12 tracking steps from take-off (the saturated ones), 12 of cutting_z
@@ -54,7 +59,7 @@ def test_board_step_matches_host(step_run):
     assert r["mode"] == "step" and r["float"] == "float" and r["horizon"] == horizon and r["samples"] == SAMPLES
     runs = r["sample_runs"]
     assert [run["scenario"] for run in runs] == ["tracking", "cutting_z"] and runs[0]["first_step"] == 0
-    saw_start = 2.0
+    saw_start = scenario("cutting_z").saw.start
     assert runs[1]["t0_s"] < saw_start < runs[1]["t0_s"] + runs[1]["steps"] * cfg.mpc.ts, "the saw's onset is flown"
     # the host float64 replay from take-off is the flight itself, bit for bit
     assert r["flight_replay"]["all_identical"] and r["flight_replay"]["runs_from_take_off"]
@@ -63,10 +68,10 @@ def test_board_step_matches_host(step_run):
     assert r["same_precision"]["status_mismatches"] == 0 and r["status_mismatches_off_cap"] == 0
     its = np.array(r["per_sample"]["target_iterations"])
     assert its.max() > 0 and (its == 0).any(), "the steps must exercise ADMM and the unconstrained optimum"
-    # where both solves converged the board is the host float64 within the tolerance; where a solve
-    # stopped at the board's time-derived cap (saturated take-off steps) the float32 and float64
-    # iterates after the same budget are not the same answer (measured up to 4.2e-2 N, issue 14):
-    # the run fails on them, and only on them
+    # off the cap the board is the converged host float64 within the tolerance; where its solve
+    # stopped at its time-derived cap (saturated take-off steps) the command is the best iterate
+    # within the budget (measured up to 3.7e-2 N from the optimum at H = 20, issue 14): the run
+    # fails on those steps, and only on them
     assert r["max_abs_diff_off_cap"] <= TOLERANCE_N
     assert r["commands_over_tolerance"] == r["commands_over_tolerance_at_cap"]
     assert r["passed"] == (r["commands_over_tolerance"] == 0)
