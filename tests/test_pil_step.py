@@ -13,7 +13,9 @@ Cortex-M4F (QEMU mps2-an386), float32, the default robot with its [estimator].
 - the comparison sees the estimator state: the same measurements with the estimator reset
   before every step give other commands;
 - firmware of a solver without [estimator] refuses step vectors; --mode defaults and refusals;
-- (strict xfail, a known bug) the float32 controller keeps float64's input targets over 40 steps.
+- (strict xfail, a known bug) the float32 controller keeps float64's input targets over 40 steps;
+- --mode flight: mpc_step on the board flies the plant, command for command the host float32
+  build's SIL flight.
 
 Generation uses the rho the host fixture chose (no re-tuning), as tests/test_pil.py does."""
 import json
@@ -154,3 +156,22 @@ def test_float32_controller_keeps_the_float64_input_targets(tuned_config, tmp_pa
     assert r["same_precision"]["identical_commands"]            # the board is its host build regardless
     assert r["qp_difference"]["input_target_steps_over_tolerance"] == 0
     assert r["max_abs_diff_off_cap"] <= TOLERANCE_N
+
+
+def test_board_flies_the_plant(tuned_config, tmp_path):
+    """--mode flight: mpc_step on the board flies the nonlinear plant through the saw's onset; the
+    flight is the host float32 build's SIL flight command for command and estimate for estimate
+    (the plant is deterministic, so any difference on the board would show), stays in the
+    envelope and in bounds, and the painted stack of mpc_step holds its call-graph bound."""
+    from firmware_sim.pil.runner import summary
+    r = run_pil_experiment(tuned_config, "cortex-m4f", 260, build_dir=tmp_path, scenario="cutting_z", mode="flight")
+    r = json.loads(json.dumps(r))
+    f = r["flights"]["cutting_z"]
+    assert r["mode"] == "flight" and f["steps"] == 260 and r["sample_runs"][0]["steps"] == 260
+    assert f["identical_to_host_same_precision"] and f["estimates_identical_to_host_same_precision"]
+    assert not f["board"]["diverged"] and f["board"]["input_bound_violation"] == 0
+    assert f["iterations"]["max"] > 0 and f["instructions"]["median"] > 0
+    assert 0.9 * r["stack_bytes"] <= r["stack_measured_bytes"] <= r["stack_bytes"] <= 1024
+    # (the RMS beside the host float64 flight's is reported, not checked here: the float32 input
+    # target bug of the xfail above costs yaw, measured 0.193 deg against 0.049 deg over these steps)
+    assert "mpc_step flying the plant" in summary(r)

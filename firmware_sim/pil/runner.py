@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 DEFAULT_TOLERANCE_N = 1e-2
+DEFAULT_SAMPLES = 50          # --mode solve and step without --scenario
 DEFAULT_TARGET = "cortex-m4f"
 SCENARIOS = ("tracking", "pulse")
 
@@ -189,7 +190,7 @@ def _status_name(code: int) -> str:
     return STATUS_NAMES.get(code, f"status_{code}")
 
 
-MODES = ("step", "solve")
+MODES = ("step", "solve", "flight")
 
 
 def resolve_mode(mode: str | None, config) -> str:
@@ -201,13 +202,14 @@ def resolve_mode(mode: str | None, config) -> str:
         return "step" if has_step else "solve"
     if mode not in MODES:
         raise ConfigError(f"--mode {mode}: one of {', '.join(MODES)}")
-    if mode == "step" and not has_step:
-        raise ConfigError("--mode step: the robot file's [estimator] is not enabled, so the solver has no "
-                          f"mpc_step: enable it or use --mode solve")
+    if mode in ("step", "flight") and not has_step:
+        raise ConfigError(f"--mode {mode}: the robot file's [estimator] is not enabled, so the solver has no "
+                          "mpc_step: enable it or use --mode solve")
     return mode
 
 
-def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int = 50, float_type: str | None = None,
+def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int | None = DEFAULT_SAMPLES,
+                       float_type: str | None = None,
                        build_dir: str | Path | None = None, tolerance: float = DEFAULT_TOLERANCE_N,
                        bounds=None, progress=None, solver=None, scenario: str | None = None,
                        mode: str | None = None) -> dict:
@@ -235,10 +237,14 @@ def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int = 5
     if solver is not None:
         check_flies_on(solver, target)
         config = solver.config
-    if resolve_mode(mode, config) == "step":
+    mode = resolve_mode(mode, config)
+    if samples is None and scenario is None and mode != "flight":
+        samples = DEFAULT_SAMPLES
+    if mode in ("step", "flight"):
+        from .board_loop import run_flight_experiment  # noqa: PLC0415
         from .step import run_step_experiment  # noqa: PLC0415
-        return run_step_experiment(config, target, samples, float_type, build_dir, tolerance, bounds, say, solver,
-                                   scenario)
+        run = run_step_experiment if mode == "step" else run_flight_experiment
+        return run(config, target, samples, float_type, build_dir, tolerance, bounds, say, solver, scenario)
     most = max_samples(config)
     if scenario is None and not 1 <= samples <= most:
         raise ConfigError(f"--samples {samples}: must be between 1 and {most}")
@@ -369,11 +375,12 @@ def add_pil_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mode", choices=MODES, default=None,
                    help="step: the whole controller mpc_step (estimator, delay compensation, QP) on the measurements "
                         "of a SIL flight (tracking + cutting_z); solve: the QP solver mpc_solve on closed-loop states "
-                        "(tracking + pulse), with the cost of one solve at the iteration cap (default: step when the "
-                        "robot file enables [estimator], else solve)")
+                        "(tracking + pulse), with the cost of one solve at the iteration cap; flight: mpc_step on the "
+                        "board flies the plant (tracking and cutting_z, whole flights), compared with the SIL's "
+                        "flights (default: step when the robot file enables [estimator], else solve)")
     p.add_argument("--samples", type=int, default=None, metavar="N",
-                   help="closed-loop states to run (default 50; with --scenario: the whole flight, "
-                        "N = its first N steps)")
+                   help="closed-loop states to run (default 50; with --scenario, and in --mode flight: the whole "
+                        "flight, N = its first N steps)")
     p.add_argument("--scenario", metavar="NAME",
                    help="run every step of this scenario's flight in order (e.g. sawing, tracking) instead of "
                         "the mode's two runs")
@@ -402,7 +409,7 @@ def run_pil(args: argparse.Namespace) -> int:
             scenario(args.scenario)
         except KeyError as err:
             raise ConfigError(f"--scenario: {err.args[0]}") from None
-    samples = args.samples if args.samples is not None or args.scenario is not None else 50
+    samples = args.samples          # None: each mode's default (run_pil_experiment)
     bounds = bounds_from_args(args)
     check_toolchain()
     check_qemu()
@@ -435,6 +442,9 @@ def folder_board(target_name: str) -> str | None:
 
 def summary(report: dict) -> str:
     """What `mpcgen pil` prints: the verdict and the numbers behind it."""
+    if report.get("mode") == "flight":
+        from .board_loop import flight_summary_text  # noqa: PLC0415
+        return flight_summary_text(report)
     ins, its, same = report["instructions"], report["iterations"], report["same_precision"]
     step = report.get("mode") == "step"
     per_it = f" ({ins['per_iteration']:.0f} per ADMM iteration)" if "per_iteration" in ins else ""
