@@ -127,6 +127,12 @@ def test_firmware_without_estimator_refuses_step_vectors(tuned_config, tmp_path)
                             mode=MODE_STEP)
     with pytest.raises(PilError, match=r"exit status 11 .*step mode, but the solver has no mpc_step"):
         run_firmware(build.elf, build.machine, vectors, layout, 1, timeout_s=30, step=True)
+    # the flight's pipes too: QEMU's exit is seen, not waited for
+    from types import SimpleNamespace
+    from firmware_sim.pil.board_loop import BoardController
+    with pytest.raises(PilError, match=r"exit status 11 .* during the flight: .*no mpc_step"):
+        with BoardController(replace(build, layout=layout), 3, SimpleNamespace(delay_steps=0, Ed=None), timeout_s=30):
+            pass
 
 
 def test_mode_defaults_and_refusals(tuned_config):

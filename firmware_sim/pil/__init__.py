@@ -8,6 +8,7 @@ run on QEMU's MPS2 emulation of it.
 - ``runner``: ``mpcgen pil``, closed-loop states on the target compared with the host solver.
 - ``step``: ``mpcgen pil --mode step``, the whole controller ``mpc_step`` on a SIL flight's
   measurements, the estimator state on the board; ``flown``: the flown folder and its float64 twin.
+- ``board_loop``: ``mpcgen pil --mode flight``, the board's ``mpc_step`` flying the SIL's plant.
 """
 
 

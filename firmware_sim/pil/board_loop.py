@@ -49,11 +49,15 @@ class BoardController:
         self._proc = subprocess.Popen(qemu_command(Path(self.build.elf).resolve(), self.build.machine),
                                       cwd=self._work, stdout=self._console, stderr=subprocess.STDOUT,
                                       stdin=subprocess.DEVNULL)
-        header = solve_vectors(self.build.layout, np.zeros((self.steps, self.nx)),
-                               np.zeros((self.steps, self.horizon, self.nx)), np.zeros(self.steps, bool),
-                               mode=MODE_STEP)[:HEADER.itemsize]
-        os.write(self._out, header)
-        self._overhead = int(np.frombuffer(self._read(HEADER.itemsize), HEADER)[0]["overhead_ticks"])
+        try:
+            header = solve_vectors(self.build.layout, np.zeros((self.steps, self.nx)),
+                                   np.zeros((self.steps, self.horizon, self.nx)), np.zeros(self.steps, bool),
+                                   mode=MODE_STEP)[:HEADER.itemsize]
+            os.write(self._out, header)
+            self._overhead = int(np.frombuffer(self._read(HEADER.itemsize), HEADER)[0]["overhead_ticks"])
+        except BaseException:
+            self.__exit__(None, None, None)
+            raise
         return self
 
     def __exit__(self, *exc) -> None:
@@ -211,14 +215,10 @@ def run_flight_experiment(config, target, samples: int | None, float_type: str |
             failures.append(f"{name}: {f['steps_over_tolerance_vs_host64']} commands differ from the host float64 "
                             f"flight's by more than {tolerance:g} N (max {f['max_abs_diff_vs_host64']:.3g} N, "
                             f"from step {f['first_step_over_tolerance_vs_host64']})")
-
-    class _Runs:
-        origin = [{"scenario": n, "first_step": 0, "steps": f["steps"], "t0_s": 0.0} for n, f in flights.items()]
-
-        def __len__(self):
-            return sum(f["steps"] for f in flights.values())
+    runs = [{"scenario": n, "first_step": 0, "steps": f["steps"], "t0_s": 0.0} for n, f in flights.items()]
     return {
-        **report_head(target, build, size, config, solver, flown, "flight", _Runs(), scenario),
+        **report_head(target, build, size, config, solver, flown, "flight", sum(r["steps"] for r in runs), runs,
+                      scenario),
         "compared_with": "the same scenarios flown in the SIL by the host build of the board's folder (same C, "
                          "float type and cap: bit for bit) and by the host float64 controller (robot file's host "
                          "cap, same problem and rho)",

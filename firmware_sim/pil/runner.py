@@ -277,7 +277,7 @@ def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int | N
     if stack_over := [v for v in (at_cap["stack_bytes"],) if v > bounds.stack_bytes]:
         failures.append(f"the solve at the cap used {stack_over[0]} B of stack (bound {bounds.stack_bytes} B)")
     return {
-        **report_head(target, build, size, config, solver, flown, "solve", chosen, scenario),
+        **report_head(target, build, size, config, solver, flown, "solve", len(chosen), chosen.origin, scenario),
         "instructions_at_cap": at_cap["instructions"],
         "at_cap": at_cap,
         "compared_with": "the host's generated C in float64: same settings, samples, order and warm start",
@@ -314,7 +314,7 @@ def command_failures(result: dict, on_target: TargetRun, same: SolveRecord, tole
     return failures
 
 
-def report_head(target, build, size, config, solver, flown, mode: str, chosen, scenario) -> dict:
+def report_head(target, build, size, config, solver, flown, mode: str, count: int, runs: list, scenario) -> dict:
     return {
         "target": target.name,
         "machine": build.machine,
@@ -324,9 +324,9 @@ def report_head(target, build, size, config, solver, flown, mode: str, chosen, s
         "solver": {"folder": None if solver is None else str(solver.folder),
                    "generated": solver is None, "data_sha256": flown.extra["document"]["data_sha256"]},
         "horizon": flown.problem.horizon,
-        "samples": len(chosen),
+        "samples": count,
         "scenario": scenario,
-        "sample_runs": chosen.origin,
+        "sample_runs": runs,
     }
 
 

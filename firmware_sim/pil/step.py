@@ -288,7 +288,7 @@ def run_step_experiment(config, target, samples: int | None, float_type: str | N
     if not part["flight_replay"]["all_identical"]:
         failures.append("the host float64 mpc_step, replayed from take-off, did not reproduce the flight's commands")
     return {
-        **report_head(target, build, size, config, solver, flown, "step", chosen, scenario),
+        **report_head(target, build, size, config, solver, flown, "step", len(chosen), chosen.origin, scenario),
         "compared_with": "the host's generated C in float64 with the robot file's host iteration cap (the converged "
                          "controller the SIL flies; same problem and rho), mpc_step on the same measurements, "
                          "references, order and resets (estimator state carried on each side)",
