@@ -59,6 +59,8 @@ class GenerateOptions:
     prefix: str = "mpc"
     budget_us: float | None = None     # run-time budget of one solve on the board; None: one period Ts
     cap_in_time: bool = True           # False: the robot file's cap (make target-costs measures with it)
+    polish: bool | None = None         # None: the host's double solver polishes, a board's does not;
+    #                                    False: never (the float64 twin of a board's or a float32 solver)
 
 
 # P_INPUT_LIMIT: at most this, whatever the problem (see input_limit).
@@ -111,15 +113,20 @@ def input_limit(prob: MpcProblem, double: bool, source: str = "") -> float:
     return float(min(cap, 10.0 ** np.floor(np.log10(safe))))
 
 
-def solver_settings(config: RobotConfig, qp, double: bool) -> tuple[AdmmSettings, tuple[str, ...]]:
-    """Settings from the robot file, with ρ and the soft weight chosen offline."""
+def solver_settings(config: RobotConfig, qp, double: bool, polish_allowed: bool = True) -> tuple[AdmmSettings, tuple[str, ...]]:
+    """Settings from the robot file, with ρ and the soft weight chosen offline.  No polish when
+    not ``polish_allowed``: a board (its iteration cap in time, codegen/budget.py, prices
+    iterations only, so the polish waits until its cost is part of that model; README, "Polish")
+    and the float64 twin of a solver without one."""
     s = config.solver
     base = AdmmSettings(rho_input=1e-2, rho_state=100.0, sigma=s.sigma, alpha=s.alpha,
                         eps_abs=s.eps_abs if double else s.eps_abs_float32,
                         eps_rel=s.eps_rel if double else s.eps_rel_float32, max_iter=s.max_iter, check_interval=s.check_interval,
                         rho_levels=s.rho_levels, adapt_interval=s.adapt_interval,
                         input_limit=input_limit(qp.prob, double, config.source))
-    polish = polish_settings(qp.prob, double)
+    polish = polish_settings(qp.prob, double) if polish_allowed else None
+    if polish is not None:      # eq (33) only decides when to try the polish; its check decides `solved`
+        base = replace(base, eps_abs=s.polish_eps, eps_rel=s.polish_eps)
     soft = choose_soft_weight(qp, full_range=polish is not None)   # first: rho is tuned with the weight the solver ships
     base = replace(base, soft_weight=soft.weight, polish=polish)
     if s.rho == "auto":
@@ -316,7 +323,8 @@ def build(config: RobotConfig, options: GenerateOptions):
     with progress.stage("condense"):
         qp = condense(prob)
     with progress.stage("tune (rho, soft weight)"):
-        settings, note = solver_settings(config, qp, double)
+        allowed = (not target.clock_hz) if options.polish is None else options.polish
+        settings, note = solver_settings(config, qp, double, polish_allowed=allowed)
     with progress.stage("factorise"):
         data = build_admm_data(prob, replace(settings, max_iter=cap.max_iter))
     return prob, data, target, double, note, cap.note

@@ -74,6 +74,7 @@ class SolverSettings:
     adapt_interval: int = 25
     eps_abs_float32: float = 1e-5
     eps_rel_float32: float = 1e-6
+    polish_eps: float = 1e-3
 
 
 @dataclass(frozen=True)
@@ -149,8 +150,9 @@ _SCHEMA: dict[str, dict[str, Field]] = {
     },
     "solver": {
         "max_iter": Field("int", positive, 2000, "iteration cap"),
-        "eps_abs": Field("float", positive, 1e-3, "eq (33) absolute tolerance, double solver (triggers the polish's KKT check)"),
-        "eps_rel": Field("float", nonneg, 1e-3, "eq (33) relative tolerance, double solver"),
+        "eps_abs": Field("float", positive, 1e-7, "eq (33) absolute tolerance, double solver without the polish (a board)"),
+        "eps_rel": Field("float", nonneg, 1e-8, "eq (33) relative tolerance, double solver without the polish"),
+        "polish_eps": Field("float", positive, 1e-3, "eq (33) tolerance (abs = rel) at which the host double solver tries its KKT-checked polish"),
         "alpha": Field("float", _alpha, 1.6, "over-relaxation"),
         "sigma": Field("float", positive, 1e-6, "proximal weight on the primal"),
         "rho": Field(WordOr("auto", ("floats", 2)), positive, "auto", "tuned at generation"),

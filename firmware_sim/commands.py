@@ -142,7 +142,7 @@ def add_check_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--samples", type=int, default=200, metavar="N")
     p.add_argument("--state-range", type=float, default=0.5, metavar="F",
                    help="states uniform within F x the state bounds (default 0.5; above 1 some QPs are infeasible)")
-    p.add_argument("--eps", type=float, metavar="E", help="eps_abs = eps_rel = E (default: the robot file's)")
+    p.add_argument("--eps", type=float, metavar="E", help="eps_abs = eps_rel = E, for every float type, and the polish's trigger (default: the robot file's)")
     p.add_argument("--max-iter", type=int, metavar="K", help="iteration cap (default: the robot file's)")
     p.add_argument("--float", dest="float_type", choices=("float", "double", "both"),
                    help="float type of the generated C (default double; with --solver, the folder's)")
@@ -225,7 +225,8 @@ def run_check(args: argparse.Namespace) -> int:
     if args.eps is not None:
         if not args.eps > 0:
             raise ConfigError(f"--eps {args.eps}: must be positive")
-        changes.update(eps_abs=args.eps, eps_rel=args.eps, eps_abs_float32=args.eps, eps_rel_float32=args.eps)
+        changes.update(eps_abs=args.eps, eps_rel=args.eps, eps_abs_float32=args.eps, eps_rel_float32=args.eps,
+                       polish_eps=args.eps)
     if args.max_iter is not None:
         if args.max_iter <= 0:
             raise ConfigError(f"--max-iter {args.max_iter}: must be positive")

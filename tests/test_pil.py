@@ -15,6 +15,8 @@ import json
 import re
 
 import numpy as np
+
+from codegen.admm import MAX_ITER
 import pytest
 
 from codegen.render import GenerateOptions, data_arrays, generate
@@ -81,7 +83,11 @@ def test_target_commands_match_host(cross, samples, on_target, tuned_config, tmp
     solver = CompiledSolver(generate(tuned_config.replace("solver", max_iter=cap), tmp_path / "host64").out_dir)
     host64 = replay_on_host(solver, samples)
     result = compare(on_target, host64, 1e-2)
-    assert result["max_abs_diff"] <= 1e-2, result
+    # off the cap float32 and float64 agree; at the board's cap a float32 solve stops on its
+    # iterate (no polish in float32) while the float64 one may have passed its check there
+    off_cap = on_target.record.status != MAX_ITER
+    assert off_cap.sum() >= len(off_cap) // 2, result
+    assert np.abs(on_target.record.u - host64.u)[off_cap].max() <= 1e-2, result
     assert result["status_mismatches_off_cap"] == 0, result      # float64 may converge where float32 hits the cap
     its = on_target.record.iterations
     assert its.max() > 0 and (its == 0).any(), "the samples must exercise ADMM and the unconstrained optimum"
@@ -90,7 +96,7 @@ def test_target_commands_match_host(cross, samples, on_target, tuned_config, tmp
         "the samples must include saturated commands"
     # The same C in the same float type on the host: IEEE arithmetic without contraction or
     # reassociation (-std=c99, no fast-math) gives the same bits on both ISAs.
-    same = replay_on_host(solver if build.layout.double else CompiledSolver(g.out_dir), samples)
+    same = replay_on_host(CompiledSolver(g.out_dir), samples)
     np.testing.assert_array_equal(on_target.record.u, same.u)
     np.testing.assert_array_equal(its, same.iterations)
     np.testing.assert_array_equal(on_target.record.status, same.status)

@@ -39,7 +39,10 @@ def flown_solver(config, target, float_type, build_dir, solver, say, host_cap: b
             host64 = flown.solver
         else:
             say("generating the float64 twin of the solver (same problem and settings) for the reference")
-            twin = obtain(same_settings(config, flown.settings, keep_cap=host_cap), "double", tag="pil")
+            # the flown solver's algorithm in double: no polish (neither a board's nor a float32
+            # solver has one), hence also its soft weight
+            twin = obtain(same_settings(config, flown.settings, keep_cap=host_cap), "double", tag="pil",
+                          polish=False)
             loaded.append(twin)
             if not same_problem(twin.problem, flown.problem):
                 raise ConfigError(f"{flown.folder}: its recorded robot file no longer gives its problem "
