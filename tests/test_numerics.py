@@ -124,6 +124,8 @@ def test_check_on_an_unseen_robot(tmp_path, name, horizon, float_type, seed):
     assert m["status_counts"] == {"solved": SAMPLES}
     assert m["feasible"] == SAMPLES
     assert m["max_abs_diff"] <= (1e-3 if float_type == "double" else 1e-2)
+    if float_type == "double":          # the polished double solver: issue 10's iteration bar
+        assert m["max_iterations"] <= 200
 
 
 def _scenarios() -> list[str]:

@@ -43,8 +43,10 @@ TOLERANCE_N = 1e-2    # issue 11: the board matches the host float64 within 1e-2
 
 
 @pytest.fixture(scope="module")
-def tuned_config(config, generated):
-    s = generated.data.settings
+def tuned_config(config, generated_float):
+    # rho as a float32 generation tunes it (the board's, untuned here for speed; the host double
+    # solver's rho is tuned for its polish, and a float32 solver's accuracy at eq (33) depends on it)
+    s = generated_float.data.settings
     return config.replace("solver", rho=[s.rho_input, s.rho_state])
 
 
