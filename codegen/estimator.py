@@ -16,9 +16,18 @@ The observer is driven by the command actually applied (clamped to the rotor box
 cannot wind the estimate up; |d̂| is also kept inside the box ``d_limit`` (a few times the
 rotors' own authority), so a corrupted measurement cannot push it to infinity.
 
-Delay.  A measurement taken ``delay`` steps ago updates the estimate of that past time; the state
-the QP starts from is that estimate predicted forward over the delay with the commands already
-sent (a static buffer of ``delay`` commands).
+Delay.  A measurement taken δ steps ago updates the estimate of that past time; the state the QP
+starts from is that estimate predicted forward over δ with the commands already sent (a static
+buffer of the last commands).  The flight computer's true δ is known only to lie in a band
+[delay_steps, max_delay_steps]: one observer runs per δ of the band (the same gain; each is driven
+by the command applied δ steps before its measurement), each scores its innovations ν by an
+exponentially weighted mean of νᵀS⁻¹ν (S = C P Cᵀ + V, the innovation covariance of the DARE;
+window ``DELAY_SCORE_WINDOW_S``), and the controller flies with the best-scoring δ, switching
+only when another scores below ``DELAY_SWITCH_RATIO`` times the current one.  A δ the controller
+does not expect costs a one-step timing error on every moving reference (ṙ·Ts) and, with a
+fast loop, stability; the measurements themselves tell the δ (a command shows in them δ steps
+later), so the band's observers identify it within a few steps.  A band of one δ is the fixed
+nominal delay.
 
 Targets and feedforward.  For a reference r_1 … r_H, stage k needs the torque
 τ_k = argmin ‖E_d τ − (r_{k+1} − A r_k)‖_M (the model's one-step mismatch in the cost's own
@@ -39,12 +48,17 @@ from scipy.linalg import expm
 from .condense import CondensedQP, MpcProblem
 
 
+DELAY_SCORE_WINDOW_S = 0.5   # time constant of the innovation scores that identify the delay, s
+DELAY_SWITCH_RATIO = 0.8     # another delay is flown once its score is below this x the current one's
+
+
 @dataclass(frozen=True)
 class EstimatorSettings:
     """The robot file's [estimator] section (SI units: rad, rad/s, N m)."""
     enabled: bool = False             # disturbance observer + offset-free target
     feedforward: bool = False         # penalise the deviation from the reference's own inputs
     delay_steps: int = 0              # nominal measurement delay of the flight computer, steps
+    max_delay_steps: int | None = None  # the longest possible delay: identified within [delay_steps, this]
     angle_noise_std: float = 1.745e-3  # measurement noise on the angles, rad (0.1 deg)
     rate_noise_std: float = 8.727e-3   # measurement noise on the rates, rad/s (0.5 deg/s)
     state_process_std: float = 1e-2    # model error per step on each state, (rad, rad/s)
@@ -66,10 +80,13 @@ class OffsetFreeData:
     min_norm: np.ndarray   # nu×nd   least-N-norm u with T u = τ
     torque_weight: np.ndarray  # nd×nd  metric of the closest achievable torque (Ed' M Ed)
     d_limit: np.ndarray    # nd      box on the estimate, N m
-    delay: int
+    delay: int             # nominal delay (the one assumed until the measurements tell another)
     feedforward: bool
     u_min: np.ndarray      # rotor box (deviation from trim)
     u_max: np.ndarray
+    delays: tuple[int, ...] = (0,)   # the band of delays one observer each runs for, nominal first
+    innov_weight: np.ndarray | None = None  # nx×nx  S⁻¹, S = C P Cᵀ + V: innovation covariance
+    forget: float = 0.0      # per-step weight of the innovation score's past (window DELAY_SCORE_WINDOW_S)
 
     @property
     def nx(self) -> int:
@@ -120,7 +137,11 @@ def offset_free_data(prob: MpcProblem, A_cont: np.ndarray, E_cont: np.ndarray, t
     authority = np.abs(torque_map) @ np.maximum(np.abs(prob.u_min), np.abs(prob.u_max))
     d_std = settings.disturbance_accel_std * np.asarray(inertia, dtype=float)
     W = np.diag(np.concatenate([np.full(nx, settings.state_process_std ** 2), d_std ** 2]))
-    L, _ = kalman_gain(Aa, Ca, W, V)
+    L, P = kalman_gain(Aa, Ca, W, V)
+    S = Ca @ P @ Ca.T + V
+    innov_weight = np.linalg.inv(0.5 * (S + S.T))
+    lo = int(settings.delay_steps)
+    hi = lo if settings.max_delay_steps is None else int(settings.max_delay_steps)
     Mw = prob.Q
     torque_weight = Ed.T @ Mw @ Ed
     torque_ls = np.linalg.solve(torque_weight, Ed.T @ Mw)
@@ -130,8 +151,10 @@ def offset_free_data(prob: MpcProblem, A_cont: np.ndarray, E_cont: np.ndarray, t
     # estimate stays finite whatever it is fed)
     return OffsetFreeData(A=prob.A, B=prob.B, Ed=Ed, T=np.asarray(torque_map, dtype=float), Aa=Aa, Ba=Ba, L=L,
                           torque_ls=torque_ls, min_norm=min_norm, torque_weight=torque_weight,
-                          d_limit=4.0 * authority, delay=int(settings.delay_steps),
-                          feedforward=bool(settings.feedforward), u_min=prob.u_min, u_max=prob.u_max)
+                          d_limit=4.0 * authority, delay=lo,
+                          feedforward=bool(settings.feedforward), u_min=prob.u_min, u_max=prob.u_max,
+                          delays=tuple(range(lo, hi + 1)), innov_weight=0.5 * (innov_weight + innov_weight.T),
+                          forget=float(np.exp(-prob.ts / DELAY_SCORE_WINDOW_S)))
 
 
 def box_least_squares(Hm: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
@@ -236,52 +259,71 @@ def offset_free_vectors(qp: CondensedQP, x0: np.ndarray, ref: np.ndarray, u_targ
 
 
 class Estimator:
-    """The observer and delay buffer of ``<prefix>_step`` (shared by both numpy twins): the
-    estimate ẑ of [x; d] at the time the measurement was taken, and the commands of the last
-    ``delay`` steps, oldest first.  Deviations from the trim."""
+    """The observers and command buffer of ``<prefix>_step`` (shared by both numpy twins): per
+    delay δ of the band, the estimate ẑ of [x; d] at the time its measurement was taken and its
+    innovation score; the commands of the last max(δ) steps, oldest first; the δ flown.
+    Deviations from the trim."""
 
     def __init__(self, data: OffsetFreeData, nu: int):
         self.data, self.nu = data, nu
         self.reset()
 
     def reset(self) -> None:
-        nz = self.data.nx + self.data.nd
-        self.z_prior, self.z_post = np.zeros(nz), np.zeros(nz)
-        self.sent = np.zeros((self.data.delay, self.nu))
+        nz, nh = self.data.nx + self.data.nd, len(self.data.delays)
+        self.z_prior, self.z_post = np.zeros((nh, nz)), np.zeros((nh, nz))
+        self.score = np.zeros(nh)
+        self.selected = 0                      # index into data.delays: the nominal delay
+        self.sent = np.zeros((max(self.data.delays), self.nu))
         self.started = False
 
     @property
+    def delay(self) -> int:
+        """The delay flown now, steps."""
+        return self.data.delays[self.selected]
+
+    @property
     def disturbance(self) -> np.ndarray:
-        return self.z_prior[self.data.nx:].copy()
+        return self.z_prior[self.selected, self.data.nx:].copy()
 
     def correct(self, y_dev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(x̂ now, d̂): correct the estimate of the measurement's time, predict it over the delay
-        with the commands already sent."""
+        """(x̂ now, d̂): correct every delay's estimate of its measurement's time, fly the delay
+        whose innovations score best, predict its estimate over that delay with the commands
+        already sent."""
         o, nx = self.data, self.data.nx
         if not self.started:
-            self.z_prior = np.concatenate([y_dev, np.zeros(o.nd)])
+            self.z_prior[:] = np.concatenate([y_dev, np.zeros(o.nd)])
             self.started = True
-        z = self.z_prior + o.L @ (y_dev - self.z_prior[:nx])
-        z[nx:] = np.clip(z[nx:], -o.d_limit, o.d_limit)
-        self.z_post = z
-        d = z[nx:].copy()
-        x = z[:nx].copy()
-        for s in self.sent:
+        for h in range(len(o.delays)):
+            innov = y_dev - self.z_prior[h, :nx]
+            if len(o.delays) > 1:
+                self.score[h] = o.forget * self.score[h] + (1.0 - o.forget) * float(innov @ (o.innov_weight @ innov))
+            z = self.z_prior[h] + o.L @ innov
+            z[nx:] = np.clip(z[nx:], -o.d_limit, o.d_limit)
+            self.z_post[h] = z
+        best = int(np.argmin(self.score))
+        if self.score[best] < DELAY_SWITCH_RATIO * self.score[self.selected]:
+            self.selected = best
+        d = self.z_post[self.selected, nx:].copy()
+        x = self.z_post[self.selected, :nx].copy()
+        delay = self.delay
+        for s in self.sent[len(self.sent) - delay:] if delay else ():
             x = o.A @ x + o.B @ s + o.Ed @ d
         return x, d
 
     def skip_correction(self) -> None:
-        """An invalid measurement: the estimate is only predicted (``commit`` follows)."""
+        """An invalid measurement: the estimates are only predicted (``commit`` follows)."""
         if self.started:
             self.z_post = self.z_prior.copy()
 
     def commit(self, u_dev: np.ndarray) -> None:
-        """Record the command sent now; advance the estimate of the measurement's time one step."""
+        """Record the command sent now; advance every delay's estimate one step with the command
+        applied at its measurement's time (sent δ steps ago)."""
         o, nx = self.data, self.data.nx
-        applied = self.sent[0] if o.delay else u_dev
-        d = self.z_post[nx:]
-        self.z_prior = np.concatenate([o.A @ self.z_post[:nx] + o.B @ applied + o.Ed @ d, d])
-        if o.delay:
+        for h, delay in enumerate(o.delays):
+            applied = self.sent[len(self.sent) - delay] if delay else u_dev
+            d = self.z_post[h, nx:]
+            self.z_prior[h] = np.concatenate([o.A @ self.z_post[h, :nx] + o.B @ applied + o.Ed @ d, d])
+        if len(self.sent):
             self.sent = np.vstack([self.sent[1:], u_dev])
 
 

@@ -11,7 +11,8 @@ from __future__ import annotations
 import numpy as np
 
 from .admm import INVALID_INPUT, AdmmData, AdmmReference, SolveResult
-from .estimator import Estimator, EstimatorSettings, OffsetFreeData, input_targets, robot_offset_free_data
+from .estimator import (DELAY_SCORE_WINDOW_S, DELAY_SWITCH_RATIO, Estimator, EstimatorSettings, OffsetFreeData,
+                        input_targets, robot_offset_free_data)
 
 BLS_REG = 1e-9          # estimator.input_target's regularisation (the C's bls_H carries it)
 
@@ -19,6 +20,7 @@ BLS_REG = 1e-9          # estimator.input_target's regularisation (the C's bls_H
 def settings_from_file(e) -> EstimatorSettings:
     """The robot file's [estimator] (codegen.robot.EstimatorFileSettings, degrees) in SI units."""
     return EstimatorSettings(enabled=e.enabled, feedforward=e.feedforward, delay_steps=e.delay_steps,
+                             max_delay_steps=None if e.max_delay_steps == "nominal" else e.max_delay_steps,
                              angle_noise_std=np.deg2rad(e.angle_noise_deg), rate_noise_std=np.deg2rad(e.rate_noise_deg_s),
                              state_process_std=e.state_process_std, disturbance_accel_std=e.disturbance_accel_std)
 
@@ -49,6 +51,8 @@ def offset_arrays(off: OffsetFreeData, P: str) -> list[dict]:
         ("bls_H", bls_hessian(off).ravel(), f"{P}_NU * {P}_NU", nu, "T'(Ed'M Ed)T + reg: box least squares Hessian"),
         ("bls_WT", (off.torque_weight @ off.T).ravel(), f"{P}_ND * {P}_NU", nu, "(Ed'M Ed) T: box least squares linear term"),
         ("d_limit", off.d_limit, f"{P}_ND", None, "box on the disturbance estimate, N m"),
+        ("innov_weight", off.innov_weight.ravel(), f"{P}_NX * {P}_NX", nx,
+         "S^-1, S = C P C' + V: innovation covariance (scores the delay hypotheses), row-major"),
     ]
     return [dict(name=n, values=np.asarray(v, dtype=float), size_expr=e, row=r, doc=d) for n, v, e, r, d in spec]
 
@@ -66,12 +70,22 @@ def offset_note(off: OffsetFreeData, s: EstimatorSettings) -> tuple[str, ...]:
             f"rate {np.rad2deg(s.rate_noise_std):g} deg/s,",
             f"process {s.state_process_std:g} per state, disturbance walk {s.disturbance_accel_std:g} rad/s^2 x J; "
             f"slowest error pole |z| = {rad:.6f}",
-            "d estimate clamped to +-" + ", ".join(f"{v:.4g}" for v in off.d_limit) + " N m (4x the rotors' authority)")
+            "d estimate clamped to +-" + ", ".join(f"{v:.4g}" for v in off.d_limit) + " N m (4x the rotors' authority)",
+            delay_note(off))
+
+
+def delay_note(off: OffsetFreeData) -> str:
+    if len(off.delays) == 1:
+        return f"measurement delay {off.delay} step(s), fixed"
+    return (f"measurement delay identified in [{off.delays[0]}, {off.delays[-1]}] steps (one observer each, "
+            f"innovation scores over {DELAY_SCORE_WINDOW_S:g} s, switch below {DELAY_SWITCH_RATIO:g}x), "
+            f"{off.delay} assumed at start")
 
 
 def offset_document(off: OffsetFreeData, s: EstimatorSettings) -> dict:
     """What the problem file records about the generated ``<prefix>_step`` (gains computed offline)."""
-    return {"nd": off.nd, "delay_steps": off.delay, "feedforward": off.feedforward,
+    return {"nd": off.nd, "delay_steps": off.delay, "delay_band_steps": [off.delays[0], off.delays[-1]],
+            "feedforward": off.feedforward,
             "L": off.L.tolist(), "Ed": off.Ed.tolist(), "d_limit": off.d_limit.tolist(),
             "observer_pole_radius": float(np.abs(observer_poles(off)).max()), "note": list(offset_note(off, s))}
 

@@ -23,6 +23,7 @@ from .condense import MpcProblem, condense, problem_from_config
 from .robot import ConfigError, RobotConfig
 from .targets import Target, check_horizon, get_target
 from .tune import choose_rho, choose_soft_weight
+from .estimator import DELAY_SCORE_WINDOW_S, DELAY_SWITCH_RATIO
 from .offset_step import offset_arrays, offset_document, offset_for_config, offset_note, settings_from_file
 from .output import check_out_dir, write_files
 from .problem_file import problem_document, problem_name
@@ -207,8 +208,9 @@ def memory_estimate(prob: MpcProblem, double: bool, levels: int = 5, offset=None
     work = 7 * n + 10 * nxh + nx + 1      # the ws struct of mpc_solver.c
     if offset is not None:
         nd, nz = offset.nd, nx + offset.nd
-        data += nx * nz + 2 * nd * nx + 2 * nd * nu + nu * nu + nd
-        work += 5 * n + nxh + nd + 1 + 2 * nz + max(offset.delay, 1) * nu + 1
+        nh = len(offset.delays)             # one observer per delay of the band
+        data += nx * nz + 2 * nd * nx + 2 * nd * nu + nu * nu + nd + nx * nx
+        work += 5 * n + nxh + nd + 1 + nh * (2 * nz + 1) + max(max(offset.delays), 1) * nu + 2
     return {"flash_bytes": data * size + CODE_BYTES_ESTIMATE,
             "ram_bytes": work * size + 3 * max(n, nxh) * size + STACK_BYTES_ESTIMATE}
 
@@ -267,6 +269,7 @@ def render_context(source_name: str, prob: MpcProblem, data: AdmmData, target: T
         nu_packed=prob.nu * (prob.nu + 1) // 2, nx_packed=prob.nx * (prob.nx + 1) // 2, ts=prob.ts,
         settings=data.settings, rho_note=rho_note, cap_note=cap_note, arrays=arrays,
         fmt=lambda v: repr(float(v)), est=est, offset=offset, offset_note=offset_note,
+        delay_switch=repr(DELAY_SWITCH_RATIO), delay_window_s=DELAY_SCORE_WINDOW_S,
         u_lo="ws.lo_u[k * NU + i]" if est else f"{prefix}_u_min[i]",
         u_hi="ws.hi_u[k * NU + i]" if est else f"{prefix}_u_max[i]",
         u_shift=" + ws.ut[k * NU + i]" if est else "",
@@ -358,6 +361,7 @@ def write_solver(out_dir: str | Path, data: AdmmData, target: Target, double: bo
     }
     if offset is not None:       # <prefix>_step exists (absent key: the plain solver, as before)
         context_json["estimator"] = {"nd": offset.nd, "delay_steps": offset.delay, "feedforward": offset.feedforward,
+                                     "delay_band_steps": [offset.delays[0], offset.delays[-1]],
                                      "Ed": offset.Ed.tolist()}
     rendered[f"{prefix}_context.json"] = json.dumps(context_json, indent=2, sort_keys=True) + "\n"
     rendered[problem_name(prefix)] = problem_document(

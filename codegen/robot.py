@@ -82,6 +82,7 @@ class EstimatorFileSettings:
     enabled: bool = False
     feedforward: bool = False
     delay_steps: int = 0
+    max_delay_steps: Any = "nominal"
     angle_noise_deg: float = 0.1
     rate_noise_deg_s: float = 0.5
     state_process_std: float = 1e-2
@@ -164,6 +165,9 @@ _SCHEMA: dict[str, dict[str, Field]] = {
         "enabled": Field("bool", None, False, "off: no <prefix>_step, today's solver exactly"),
         "feedforward": Field("bool", None, False, "input weight centred on hover, not on the reference's inputs"),
         "delay_steps": Field("int", nonneg, 0, "nominal measurement delay of the flight computer, steps"),
+        "max_delay_steps": Field(WordOr("nominal", "int"), nonneg, "nominal",
+                                 "the delay is delay_steps exactly; a number: the delay lies in [delay_steps, "
+                                 "max_delay_steps] and <prefix>_step identifies it from the measurements"),
         "angle_noise_deg": Field("float", positive, 0.1, "measurement noise on the angles (1 sigma), deg"),
         "rate_noise_deg_s": Field("float", positive, 0.5, "measurement noise on the rates (1 sigma), deg/s"),
         "state_process_std": Field("float", positive, 1e-2, "model error per step on each state, rad, rad/s"),
@@ -223,6 +227,13 @@ def _check_consistency(config: RobotConfig) -> None:
         raise ConfigError(f"{src}: estimator.delay_steps: needs estimator.enabled = true (delay compensation runs in <prefix>_step)")
     if e.delay_steps > 20:
         raise ConfigError(f"{src}: estimator.delay_steps: {e.delay_steps} steps, at most 20")
+    if e.max_delay_steps != "nominal":
+        if not e.enabled:
+            raise ConfigError(f"{src}: estimator.max_delay_steps: needs estimator.enabled = true "
+                              "(the delay is identified in <prefix>_step)")
+        if not e.delay_steps <= e.max_delay_steps <= 20:
+            raise ConfigError(f"{src}: estimator.max_delay_steps: {e.max_delay_steps}, must lie in "
+                              f"[delay_steps = {e.delay_steps}, 20]")
 
 
 def config_from_tables(raw: dict[str, Any], source: str) -> RobotConfig:

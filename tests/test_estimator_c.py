@@ -19,13 +19,20 @@ def _enabled(config, **changes):
     return config.replace("estimator", **{"enabled": True, "feedforward": True, "delay_steps": 1, **changes})
 
 
-@pytest.fixture(scope="module", params=[(1, True), (0, False)], ids=["delay1-ff", "delay0-noff"])
+@pytest.fixture(scope="module", params=[(1, True, "nominal"), (0, False, "nominal"), (0, True, 2)],
+                ids=["delay1-ff", "delay0-noff", "band0to2-ff"])
 def pair(request, config, tmp_path_factory):
-    delay, ff = request.param
-    cfg = _enabled(config, delay_steps=delay, feedforward=ff)
+    delay, ff, most = request.param
+    cfg = _enabled(config, delay_steps=delay, feedforward=ff, max_delay_steps=most)
     g = generate(cfg, tmp_path_factory.mktemp("est") / "mpc")
     off = robot_offset_free_data(cfg, g.data.prob, settings_from_file(cfg.estimator))
     return cfg, g, CompiledSolver(g.out_dir), off
+
+
+def _true_delay(off) -> int:
+    """The plant's measurement delay in these flights: the nominal one, or, for a band, one inside
+    it that is not the nominal (the one <prefix>_step must identify)."""
+    return off.delays[len(off.delays) // 2]
 
 
 def _flight(prob, off, steps=300, seed=3):
@@ -52,10 +59,13 @@ def test_step_matches_the_numpy_twin_over_a_flight(pair):
     # differences of the C's LDL' and numpy's LU: from the first such step on, the promise is
     # eps * cond(bls_H) on the command scale (and the estimator carries it on).
     tol_bls = 64 * np.finfo(float).eps * np.linalg.cond(bls_hessian(off)) * np.abs(prob.u_max).max()
+    late = 0 if len(off.delays) == 1 else _true_delay(off)    # a band: measured late, to identify
+    xs = [x] * (late + 1)
     for t, d, ref, noise in _flight(prob, off):
-        y = x + noise
+        y = xs[-1 - late] + noise
         u, info = c.step(y, ref)
         res = twin.step(y, ref)
+        assert c.delay_estimate() == twin.estimator.delay, t
         if outside == 0:
             assert info.status == res.status and info.iterations == res.iterations, t
         assert np.all(u >= prob.u_min + prob.u_trim) and np.all(u <= prob.u_max + prob.u_trim)
@@ -71,7 +81,8 @@ def test_step_matches_the_numpy_twin_over_a_flight(pair):
         else:
             worst = max(worst, err)
         iterated += info.iterations
-        x = prob.A @ (x - prob.x_trim) + prob.B @ (u - prob.u_trim) + off.Ed @ d + prob.x_trim
+        xs.append(prob.A @ (xs[-1] - prob.x_trim) + prob.B @ (u - prob.u_trim) + off.Ed @ d + prob.x_trim)
+    assert c.delay_estimate() == (_true_delay(off) if late else off.delay)
     assert worst < TOL
     assert worst_bls < tol_bls, (worst_bls, tol_bls)
     assert iterated > 0, "the flight never ran ADMM: the v-QP's constrained path is untested"
@@ -79,8 +90,9 @@ def test_step_matches_the_numpy_twin_over_a_flight(pair):
 
 
 def test_constant_disturbance_leaves_no_offset(pair):
-    """Offset-free: a constant torque within the authority, the true delay equal to the nominal one,
-    gives zero steady-state error on the linear model (the estimator's promise)."""
+    """Offset-free: a constant torque within the authority, the true delay the nominal one (or, for
+    a band, one the controller must identify), gives zero steady-state error on the linear model
+    (the estimator's promise), with the delay identified."""
     cfg, g, c, off = pair
     prob = g.data.prob
     c.estimator_reset()
@@ -89,12 +101,14 @@ def test_constant_disturbance_leaves_no_offset(pair):
     ref_dev = np.zeros(prob.nx)
     ref_dev[:3] = [0.02, -0.03, 0.05]
     ref = np.tile(prob.x_trim + ref_dev, (prob.horizon, 1))
-    xs = [prob.x_trim.copy()] * (off.delay + 1)
+    late = _true_delay(off)
+    xs = [prob.x_trim.copy()] * (late + 1)
     for _ in range(2000):
-        u, info = c.step(xs[-1 - off.delay], ref)
+        u, info = c.step(xs[-1 - late], ref)
         xs.append(prob.A @ (xs[-1] - prob.x_trim) + prob.B @ (u - prob.u_trim) + off.Ed @ d + prob.x_trim)
     assert np.abs(xs[-1] - (prob.x_trim + ref_dev)).max() < 1e-6
     assert np.abs(c.disturbance() - d).max() < 1e-6
+    assert c.delay_estimate() == late
 
 
 def test_invalid_measurement_safe_command_estimate_kept(pair):

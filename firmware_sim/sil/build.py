@@ -47,6 +47,7 @@ int {p}_step_trace(const {p}_float *y, const {p}_float *ref, {p}_float *u, {p}_i
                    {p}_float *cost_trace, int cost_trace_len);
 void {p}_estimator_reset(void);
 void {p}_disturbance({p}_float *d);
+int {p}_delay_estimate(void);
 void {p}_last_qp({p}_float *x0, {p}_float *u_target, {p}_float *d);
 """ if estimator else ""
     return f"""
@@ -199,6 +200,10 @@ class CompiledSolver:
         d = np.zeros(self.nd, dtype=self.dtype)
         self._lib_step("disturbance")(self._ptr(d))
         return d.astype(float)
+
+    def delay_estimate(self) -> int:
+        """The measurement delay <prefix>_step flies now (identified within its band), steps."""
+        return int(self._lib_step("delay_estimate")())
 
     def last_qp(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(x0, u_target (H×nu), d) of the QP the last solve solved, deviations from the trim."""
