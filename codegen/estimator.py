@@ -23,7 +23,11 @@ buffer of the last commands).  The flight computer's true δ is known only to li
 by the command applied δ steps before its measurement), each scores its innovations ν by an
 exponentially weighted mean of νᵀS⁻¹ν (S = C P Cᵀ + V, the innovation covariance of the DARE;
 window ``DELAY_SCORE_WINDOW_S``), and the controller flies with the best-scoring δ, switching
-only when another scores below ``DELAY_SWITCH_RATIO`` times the current one.  A δ the controller
+only when another scores lower by more than ``switch_margin``: twice the score's standard deviation
+under the noise model (for the right δ, νᵀS⁻¹ν is χ² with nx degrees of freedom; averaged over the
+window its variance is 2 nx (1 − λ)/(1 + λ)).  So a switch needs evidence beyond the sensor noise:
+a flight whose innovations are all below the noise model (no noise, or unmodelled dynamics that fit
+every δ alike) keeps its δ.  A δ the controller
 does not expect costs a one-step timing error on every moving reference (ṙ·Ts) and, with a
 fast loop, stability; the measurements themselves tell the δ (a command shows in them δ steps
 later), so the band's observers identify it within a few steps.  A band of one δ is the fixed
@@ -49,7 +53,7 @@ from .condense import CondensedQP, MpcProblem
 
 
 DELAY_SCORE_WINDOW_S = 0.5   # time constant of the innovation scores that identify the delay, s
-DELAY_SWITCH_RATIO = 0.8     # another delay is flown once its score is below this x the current one's
+DELAY_SWITCH_SIGMAS = 2.0    # another delay is flown once its score is lower by this many standard deviations
 
 
 @dataclass(frozen=True)
@@ -87,6 +91,7 @@ class OffsetFreeData:
     delays: tuple[int, ...] = (0,)   # the band of delays one observer each runs for, nominal first
     innov_weight: np.ndarray | None = None  # nx×nx  S⁻¹, S = C P Cᵀ + V: innovation covariance
     forget: float = 0.0      # per-step weight of the innovation score's past (window DELAY_SCORE_WINDOW_S)
+    switch_margin: float = 0.0  # score difference that switches the delay flown (DELAY_SWITCH_SIGMAS std)
 
     @property
     def nx(self) -> int:
@@ -141,6 +146,7 @@ def offset_free_data(prob: MpcProblem, A_cont: np.ndarray, E_cont: np.ndarray, t
     S = Ca @ P @ Ca.T + V
     innov_weight = np.linalg.inv(0.5 * (S + S.T))
     lo = int(settings.delay_steps)
+    forget = float(np.exp(-prob.ts / DELAY_SCORE_WINDOW_S))
     hi = lo if settings.max_delay_steps is None else int(settings.max_delay_steps)
     Mw = prob.Q
     torque_weight = Ed.T @ Mw @ Ed
@@ -154,7 +160,13 @@ def offset_free_data(prob: MpcProblem, A_cont: np.ndarray, E_cont: np.ndarray, t
                           d_limit=4.0 * authority, delay=lo,
                           feedforward=bool(settings.feedforward), u_min=prob.u_min, u_max=prob.u_max,
                           delays=tuple(range(lo, hi + 1)), innov_weight=0.5 * (innov_weight + innov_weight.T),
-                          forget=float(np.exp(-prob.ts / DELAY_SCORE_WINDOW_S)))
+                          forget=forget, switch_margin=switch_margin(nx, forget))
+
+
+def switch_margin(nx: int, forget: float) -> float:
+    """DELAY_SWITCH_SIGMAS standard deviations of the innovation score under the noise model: the
+    exponentially weighted mean (1 − λ) Σ λ^j χ²_nx has variance 2 nx (1 − λ)/(1 + λ)."""
+    return float(DELAY_SWITCH_SIGMAS * np.sqrt(2.0 * nx * (1.0 - forget) / (1.0 + forget)))
 
 
 def box_least_squares(Hm: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
@@ -301,7 +313,7 @@ class Estimator:
             z[nx:] = np.clip(z[nx:], -o.d_limit, o.d_limit)
             self.z_post[h] = z
         best = int(np.argmin(self.score))
-        if self.score[best] < DELAY_SWITCH_RATIO * self.score[self.selected]:
+        if self.score[best] < self.score[self.selected] - o.switch_margin:
             self.selected = best
         d = self.z_post[self.selected, nx:].copy()
         x = self.z_post[self.selected, :nx].copy()

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from .admm import INVALID_INPUT, AdmmData, AdmmReference, SolveResult
-from .estimator import (DELAY_SCORE_WINDOW_S, DELAY_SWITCH_RATIO, Estimator, EstimatorSettings, OffsetFreeData,
+from .estimator import (DELAY_SCORE_WINDOW_S, Estimator, EstimatorSettings, OffsetFreeData,
                         input_targets, robot_offset_free_data)
 
 BLS_REG = 1e-9          # estimator.input_target's regularisation (the C's bls_H carries it)
@@ -78,7 +78,7 @@ def delay_note(off: OffsetFreeData) -> str:
     if len(off.delays) == 1:
         return f"measurement delay {off.delay} step(s), fixed"
     return (f"measurement delay identified in [{off.delays[0]}, {off.delays[-1]}] steps (one observer each, "
-            f"innovation scores over {DELAY_SCORE_WINDOW_S:g} s, switch below {DELAY_SWITCH_RATIO:g}x), "
+            f"innovation scores over {DELAY_SCORE_WINDOW_S:g} s, switch at {off.switch_margin:.4g} lower), "
             f"{off.delay} assumed at start")
 
 
