@@ -160,3 +160,80 @@ def test_disturbance_beyond_the_authority_stays_finite_and_in_bounds(setup):
         assert np.all(np.isfinite(u)) and np.all(u >= prob.u_min - 1e-12) and np.all(u <= prob.u_max + 1e-12)
         x = np.clip(prob.A @ x + prob.B @ u + data.Ed @ np.array([0.0, 0.0, 30.0]), -3.0, 3.0)
     assert np.all(np.abs(twin.disturbance) <= data.d_limit)
+
+
+def test_switch_margin_is_two_standard_deviations_of_the_noise_score():
+    """The innovation score under the right delay: an exponentially weighted mean of νᵀS⁻¹ν with
+    ν ~ N(0, S), i.e. of χ² with nx degrees of freedom.  Oracle: its spread over a long simulated
+    series of such innovations (not the closed form the margin uses)."""
+    from codegen.estimator import DELAY_SWITCH_SIGMAS, switch_margin
+    nx, forget = 6, float(np.exp(-0.01 / 0.5))
+    rng = np.random.default_rng(11)
+    chi2 = (rng.standard_normal((400000, nx)) ** 2).sum(axis=1)
+    score, scores = float(nx), []
+    for c in chi2:
+        score = forget * score + (1.0 - forget) * c
+        scores.append(score)
+    scores = np.array(scores[1000:])
+    assert abs(scores.mean() - nx) <= 0.02 * nx
+    assert abs(DELAY_SWITCH_SIGMAS * scores.std() / switch_margin(nx, forget) - 1.0) <= 0.03
+
+
+def _band_twin(config, prob, qp, lo, hi, ff=True):
+    data = robot_offset_free_data(config, prob, EstimatorSettings(enabled=True, feedforward=ff, delay_steps=lo,
+                                                                  max_delay_steps=hi))
+    assert data.delays == tuple(range(lo, hi + 1)) and data.delay == lo
+    return data, OffsetFreeTwin(data, qp, _unconstrained(qp))
+
+
+@pytest.mark.parametrize("true_delay", [0, 1, 3])
+def test_delay_band_identifies_the_true_delay_and_tracks_as_if_known(setup, true_delay):
+    """Band [0, 3], the linear plant measured `true_delay` steps late with the campaign's sensor
+    noise, a moving reference and a constant torque: <prefix>_step's observers identify the delay
+    (and keep it: no later switch), and the tracking error is that of the controller generated
+    for the true delay (the oracle: same noise, same plant), not the one-step timing error ṙ·Ts of
+    a wrong delay."""
+    config, prob, qp, _ = setup
+    data, twin = _band_twin(config, prob, qp, 0, 3)
+    known = OffsetFreeTwin(robot_offset_free_data(config, prob, EstimatorSettings(
+        enabled=True, feedforward=True, delay_steps=true_delay)), qp, _unconstrained(qp))
+    wrong = OffsetFreeTwin(robot_offset_free_data(config, prob, EstimatorSettings(
+        enabled=True, feedforward=True, delay_steps=0 if true_delay else 1)), qp, _unconstrained(qp))
+    d_true = np.array([0.5, -3.0, 0.2])
+    steps, H = 600, prob.horizon
+    t = np.arange(steps + H + 1) * prob.ts
+    r = np.zeros((len(t), prob.nx))
+    r[:, 1], r[:, 4] = np.deg2rad(10.0) * np.sin(2.0 * t), np.deg2rad(20.0) * np.cos(2.0 * t)
+    noise = np.random.default_rng(5).normal(0.0, 1.0, (steps, prob.nx)) * np.r_[[np.deg2rad(0.1)] * 3,
+                                                                                [np.deg2rad(0.5)] * 3]
+    rms, chosen = {}, []
+    for name, ctrl in (("band", twin), ("known", known), ("wrong", wrong)):
+        x, history, err = np.zeros(prob.nx), [], []
+        for k in range(steps):
+            history.append(x + noise[k])
+            u = ctrl.step(history[max(0, len(history) - 1 - true_delay)], r[k + 1:k + 1 + H]) - prob.u_trim
+            if name == "band":
+                chosen.append(ctrl.estimator.delay)
+            err.append(x[1] - r[k, 1])
+            x = prob.A @ x + prob.B @ u + data.Ed @ d_true
+        rms[name] = float(np.sqrt(np.mean(np.square(err[100:]))))
+    chosen = np.array(chosen)
+    assert np.all(chosen[50:] == true_delay), np.bincount(chosen)
+    assert rms["band"] <= 1.05 * rms["known"], rms
+    # a wrong delay costs the timing error ṙ·Ts (RMS 20 deg/s · Ts / sqrt 2 = 0.14 deg): the band removes it
+    assert rms["wrong"] >= 2.0 * rms["known"], rms
+
+
+def test_delay_band_keeps_the_nominal_delay_without_evidence(setup):
+    """Noise-free measurements (innovations far below the noise model) of a disturbed, moving
+    flight at the nominal delay: no delay of the band gains the score lead a switch needs."""
+    config, prob, qp, _ = setup
+    data, twin = _band_twin(config, prob, qp, 0, 5)
+    x = np.zeros(prob.nx)
+    for k in range(500):
+        ref = np.zeros((prob.horizon, prob.nx))
+        ref[:, 1] = np.deg2rad(5.0) * np.sin(2.0 * (k + 1 + np.arange(prob.horizon)) * prob.ts)
+        u = twin.step(x, ref) - prob.u_trim
+        d = np.array([0.0, 15.0 + 5.0 * np.sin(2 * np.pi * 4.0 * k * prob.ts), 0.0])   # a saw's stroke
+        x = prob.A @ x + prob.B @ u + data.Ed @ d
+        assert twin.estimator.delay == 0, k
