@@ -27,11 +27,12 @@ only when another scores lower by more than ``switch_margin``: twice the score's
 under the noise model (for the right δ, νᵀS⁻¹ν is χ² with nx degrees of freedom; averaged over the
 window its variance is 2 nx (1 − λ)/(1 + λ)).  So a switch needs evidence beyond the sensor noise:
 a flight whose innovations are all below the noise model (no noise, or unmodelled dynamics that fit
-every δ alike) keeps its δ.  A δ the controller
-does not expect costs a one-step timing error on every moving reference (ṙ·Ts) and, with a
-fast loop, stability; the measurements themselves tell the δ (a command shows in them δ steps
-later), so the band's observers identify it within a few steps.  A band of one δ is the fixed
-nominal delay.
+every δ alike) keeps its δ.  A δ the controller does not expect costs a one-step timing error
+on every moving reference (ṙ·Ts) and, with a fast loop and a rotor lag, stability; the
+measurements themselves tell the δ (a command shows in them δ steps later), so the band's
+observers identify it within a few steps.  The rotors' response lag shows as latency too: a band
+wider than the measurement delay identifies the loop's effective latency.  A band of one δ is the
+fixed nominal delay.
 
 Targets and feedforward.  For a reference r_1 … r_H, stage k needs the torque
 τ_k = argmin ‖E_d τ − (r_{k+1} − A r_k)‖_M (the model's one-step mismatch in the cost's own

@@ -84,9 +84,10 @@ def test_data_is_const_and_carries_the_factorisation(generated, qp, prob, rng, t
     # factor H (2 nu nx + nx^2), the model and weights 4 nx^2 + 2 nx nu + nu^2, and vectors
     stored = sum(a.size for a in arrays.values())
     # with [estimator]: the Kalman gain nx (nx + nd), Ed', the torque map nx nd, the target maps
-    # 2 nd nu + nu^2 and the estimate's box nd (README, "Offset-free")
+    # 2 nd nu + nu^2, the estimate's box nd and the innovation weight S^-1 nx^2 that scores the
+    # delay band's observers (README, "Offset-free")
     nd = 3 if "est_L_T" in arrays else 0
-    estimator = (nx * (nx + nd) + 2 * nd * nx + 2 * nd * nu + nu * nu + nd) if nd else 0
+    estimator = (nx * (nx + nd) + 2 * nd * nx + 2 * nd * nu + nu * nu + nd + nx * nx) if nd else 0
     assert stored == (L * H * (nu * nx + nu * nu) + H * (2 * nu * nx + nx * nx) + 4 * nx * nx + 2 * nx * nu
                       + nu * nu + (3 + 3 * L) * nx + (6 + 2 * L) * nu) + estimator
     assert stored < prob.n * prob.n                                  # never a dense n x n matrix

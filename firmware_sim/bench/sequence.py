@@ -111,7 +111,7 @@ def plain_qp_config(config, horizon: int):
     cfg = config.replace("mpc", horizon=horizon)
     est = getattr(cfg, "estimator", None)
     if est is not None and (est.enabled or est.feedforward):
-        cfg = cfg.replace("estimator", enabled=False, feedforward=False)
+        cfg = cfg.replace("estimator", enabled=False, feedforward=False, max_delay_steps="nominal")
     return cfg
 
 
