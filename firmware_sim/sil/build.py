@@ -38,7 +38,9 @@ def _context(folder: Path) -> dict:
     return json.loads(files[0].read_text())
 
 
-def _cdef(prefix: str, double: bool, estimator: bool = False) -> str:
+def _cdef(prefix: str, double: bool, estimator: bool = False, latency_band: bool = False) -> str:
+    """The C declarations cffi binds; ``latency_band``: the folder's <prefix>_step identifies its
+    latency (<prefix>_delay_estimate; folders generated before it have no such symbol)."""
     f = "double" if double else "float"
     p = prefix
     step = f"""
@@ -47,9 +49,10 @@ int {p}_step_trace(const {p}_float *y, const {p}_float *ref, {p}_float *u, {p}_i
                    {p}_float *cost_trace, int cost_trace_len);
 void {p}_estimator_reset(void);
 void {p}_disturbance({p}_float *d);
-int {p}_delay_estimate(void);
 void {p}_last_qp({p}_float *x0, {p}_float *u_target, {p}_float *d);
 """ if estimator else ""
+    if estimator and latency_band:
+        step += f"int {p}_delay_estimate(void);\n"
     return f"""
 typedef {f} {p}_float;
 typedef struct {{
@@ -76,7 +79,7 @@ def compile_solver(folder: str | Path, extra_cflags: tuple[str, ...] = ()):
         digest.update(path.read_bytes())
     flags = SIL_CFLAGS + tuple(extra_cflags)
     digest.update(" ".join(flags).encode())
-    digest.update(_cdef(prefix, double, "estimator" in ctx).encode())
+    digest.update(_cdef(prefix, double, "estimator" in ctx, "delay_band_steps" in ctx.get("estimator", {})).encode())
     digest.update(sys.version.encode())
     key = digest.hexdigest()[:16]
     modname = f"_mpcsil_{prefix}_{key}"
@@ -85,7 +88,7 @@ def compile_solver(folder: str | Path, extra_cflags: tuple[str, ...] = ()):
     found = sorted(build_dir.glob(f"{modname}*.so"))
     if not found:
         ffi = cffi.FFI()
-        ffi.cdef(_cdef(prefix, double, "estimator" in ctx))
+        ffi.cdef(_cdef(prefix, double, "estimator" in ctx, "delay_band_steps" in ctx.get("estimator", {})))
         ffi.set_source(modname, f'#include "{prefix}_solver.h"\n',
                        sources=[str(s) for s in sources], include_dirs=[str(folder)],
                        extra_compile_args=list(flags))
@@ -144,6 +147,7 @@ class CompiledSolver:
         self.has_step = est is not None     # <prefix>_step: offset-free, delay-aware (issue 11)
         self.nd = est["nd"] if est else 0
         self.delay_steps = est["delay_steps"] if est else 0
+        self.has_latency_band = bool(est) and "delay_band_steps" in est
         self.Ed = np.asarray(est["Ed"], dtype=float) if est else None   # disturbance torque -> state (ZOH)
 
     def _ptr(self, a: np.ndarray):
@@ -202,7 +206,10 @@ class CompiledSolver:
         return d.astype(float)
 
     def delay_estimate(self) -> int:
-        """The measurement delay <prefix>_step flies now (identified within its band), steps."""
+        """The measurement delay <prefix>_step flies now (identified within its band), steps; a
+        folder generated before the band flies its nominal delay."""
+        if self.has_step and not self.has_latency_band:
+            return int(self.delay_steps)
         return int(self._lib_step("delay_estimate")())
 
     def last_qp(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
