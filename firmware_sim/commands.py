@@ -125,13 +125,20 @@ def run_simulate(args: argparse.Namespace) -> int:
                  "target": doc["target"], "max_iter": int(loaded.settings["max_iter"])}
         traj = run_closed_loop(loaded.solver, loaded.problem, loaded.config.robot, scen,
                                cross_check=not args.no_osqp, seconds=args.seconds, sensing=sensing)
+        stepping = getattr(loaded.solver, "has_step", False)
+        latency = loaded.solver.delay_estimate() if stepping else None   # identified within its band
     m = metrics(traj, loaded.problem)
     m["solver"] = flown
     m["controller"] = "step" if getattr(loaded.solver, "has_step", False) else "solve"   # <prefix>_step: issue 11
     m["sensing"] = {"angle_noise_std_rad": sensing.angle_noise_std, "rate_noise_std_rad_s": sensing.rate_noise_std,
                     "delay_steps": sensing.delay_steps, "seed": sensing.seed}
+    if latency is not None:
+        m["latency_flown_steps"] = latency
     write_json(args.json, m)
     print(_summary_line(m))
+    if latency is not None:
+        print(f"latency: {doc['prefix']}_step flew {latency} step(s) at the end (the plant's measurement delay: "
+              f"{sensing.delay_steps})")
     return 0
 
 

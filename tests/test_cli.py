@@ -40,6 +40,16 @@ def test_simulate_reports_the_closed_loop(tmp_path):
     assert 0.1 < t["median"] <= t["p99"] <= t["max"] < float("inf")
 
 
+def test_simulate_flies_the_latency_it_identified(tmp_path, capsys):
+    """The shipped robot file's latency band: a plant measuring one step late is flown with one step
+    of delay compensation (the nominal is 0), and the user is told so."""
+    report = tmp_path / "sim.json"
+    assert main(["simulate", "--seconds", "1.5", "--noise", "--delay-steps", "1", "--no-osqp",
+                 "--json", str(report)]) == 0
+    assert json.loads(report.read_text())["latency_flown_steps"] == 1
+    assert "latency: mpc_step flew 1 step(s) at the end (the plant's measurement delay: 1)" in capsys.readouterr().out
+
+
 def test_check_against_osqp(tmp_path):
     report = tmp_path / "check.json"
     assert main(["check", "--samples", "12", "--json", str(report)]) == 0
