@@ -120,7 +120,7 @@ def test_commands_depend_on_the_estimator_state_on_the_board(step_run):
 
 
 def test_firmware_without_estimator_refuses_step_vectors(tuned_config, tmp_path):
-    plain = tuned_config.replace("estimator", enabled=False, feedforward=False)
+    plain = tuned_config.replace("estimator", enabled=False, feedforward=False, max_delay_steps="nominal")
     g = generate(plain, tmp_path / "solver", GenerateOptions(target="cortex-m4f", prefix="mpc"))
     build = build_firmware(g.out_dir, tmp_path / "build")
     assert build.layout.nd == 0
@@ -138,7 +138,7 @@ def test_firmware_without_estimator_refuses_step_vectors(tuned_config, tmp_path)
 
 
 def test_mode_defaults_and_refusals(tuned_config):
-    plain = tuned_config.replace("estimator", enabled=False, feedforward=False)
+    plain = tuned_config.replace("estimator", enabled=False, feedforward=False, max_delay_steps="nominal")
     assert resolve_mode(None, tuned_config) == "step" and resolve_mode("solve", tuned_config) == "solve"
     assert resolve_mode(None, plain) == "solve"
     with pytest.raises(ConfigError, match="--mode step: the robot file's \\[estimator\\] is not enabled"):

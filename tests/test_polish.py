@@ -27,7 +27,7 @@ def _osqp_exact(qp, q, l, u):
 
 @pytest.fixture(scope="module")
 def plain(config):
-    return config.replace("estimator", enabled=False, feedforward=False)
+    return config.replace("estimator", enabled=False, feedforward=False, max_delay_steps="nominal")
 
 
 @pytest.fixture(scope="module")
