@@ -62,6 +62,8 @@ class GenerateOptions:
     cap_in_time: bool = True           # False: the robot file's cap (make target-costs measures with it)
     polish: bool | None = None         # None: the host's double solver polishes, a board's does not;
     #                                    False: never (the float64 twin of a board's or a float32 solver)
+    polish_accepts: bool = True        # False: the polish runs but its check never passes (benchmark
+    #                                    only: the cost of a solve that runs to the cap, polish included)
 
 
 # P_INPUT_LIMIT: at most this, whatever the problem (see input_limit).
@@ -328,6 +330,8 @@ def build(config: RobotConfig, options: GenerateOptions):
     with progress.stage("tune (rho, soft weight)"):
         allowed = (not target.clock_hz) if options.polish is None else options.polish
         settings, note = solver_settings(config, qp, double, polish_allowed=allowed)
+    if settings.polish is not None and not options.polish_accepts:
+        settings = replace(settings, polish=replace(settings.polish, tol_u=-1.0, tol_x=-1.0, tol_y=-1.0))
     with progress.stage("factorise"):
         data = build_admm_data(prob, replace(settings, max_iter=cap.max_iter))
     return prob, data, target, double, note, cap.note

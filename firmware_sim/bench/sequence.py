@@ -126,7 +126,8 @@ def record_sequence(config, horizon: int, scenario_name: str, steps: int, need_f
     for kind, ft in (("f64", "double"), ("f32", "float")) if need_f32 else (("f64", "double"),):
         normal = obtain(cfg, ft, tag="bench")
         opened.append(normal)
-        cap = obtain(cap_config(cfg, normal.settings), ft, tag="bench")
+        # the polish runs there too, but never passes its check: every attempt is paid, to the cap
+        cap = obtain(cap_config(cfg, normal.settings), ft, tag="bench", polish_accepts=False)
         opened.append(cap)
         folders[kind], folders[f"cap_{kind}"] = Path(normal.folder), Path(cap.folder)
         digest = [context_of(folders[k])["data_sha256"] for k in (kind, f"cap_{kind}")]
