@@ -153,7 +153,7 @@ def measure(req: ReportRequest) -> Measured:
         "solver": {"horizon": prob.horizon, "ts": prob.ts, "eps_abs": settings["eps_abs"],
                    "eps_rel": settings["eps_rel"], "max_iter": settings["max_iter"],
                    "float": "double" if solver.double else "float", "target": context.get("target", "host"),
-                   "folder": folder, "estimator": estimator},
+                   "folder": folder, "estimator": estimator, "polish": settings.get("polish") is not None},
         "scenarios": summ,
         "runs": {r.name: {"role": r.role, "scenario_seconds": r.scenario.seconds, "osqp_cross_check": r.cross_check,
                           "trace": r.trace, "steps": len(r.traj.t), "wall_s": r.wall_s} for r in runs},

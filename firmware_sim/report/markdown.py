@@ -162,7 +162,9 @@ def _steady_state_text(doc: dict) -> list[str]:
               + "; ".join(f"{n}: {a['count']} steps between {a['first_s']:.2f} and {a['last_s']:.2f} s, median "
                           f"{a['median_iterations']:g}, max {a['max_iterations']} iterations" for n, a in ran.items())
               + f". Those are the honest counterpart of the paper's < {PAPER_STEADY_ITERATIONS}: with an active "
-              "bound, at eq (33)'s tolerance, our ADMM needs that many warm-started iterations.", ""]
+              "bound our solver needs that many warm-started iterations before an answer passes its check "
+              "(a step that ends at the cap is a state the rotors cannot hold: its QP is infeasible, and the "
+              "solver returns its best in-bounds iterate with max_iter, never an unchecked `solved`).", ""]
     tr = doc.get("cost_trace")
     if tr:
         L += [f"The cost figure comes from a separate run of `{tr['scenario']}` with the cost of every iterate "
@@ -184,9 +186,13 @@ def _first_steps_text(doc: dict) -> list[str]:
          f"{PAPER_FIRST_STEPS_ITERATIONS}. The robot starts at rest 10° from the reference in roll and pitch, so the "
          "first steps drive actuators and rates to their bounds"
          + _bounds_clause(summ[worst_name]["first_0_5s_bounds"])
-         + " and ADMM has to find that active set; it "
-         f"stops when eq (33) holds at eps_abs {s['eps_abs']:g}, eps_rel {s['eps_rel']:g} (max_iter {s['max_iter']} "
-         "is not what stops it). Later steps are warm-started from the shifted previous solution.", ""]
+         + " and ADMM has to find that active set; "
+         + (f"from eq (33) at {s['eps_abs']:g} (and at every rho step) the polish tries the active set the iterate "
+            "suggests and stops the solve when its exact answer passes the KKT check"
+            if s.get("polish") else
+            f"it stops when eq (33) holds at eps_abs {s['eps_abs']:g}, eps_rel {s['eps_rel']:g}")
+         + f" (max_iter {s['max_iter']} is not what stops it). Later steps are warm-started from the shifted "
+         "previous solution.", ""]
     cap = doc.get("iteration_cap_replay")
     if cap and cap["steps"]:
         L += [f"What a cap of {cap['cap']} would cost, measured: the {cap['steps']} recorded states of the first "

@@ -142,7 +142,7 @@ def paper_claims(summ: dict[str, dict]) -> list[dict]:
         "claim": "iterations in the first steps (Fig 10)",
         "paper": f"up to {PAPER_FIRST_STEPS_ITERATIONS}",
         "measured": ", ".join(f"{n} {v}" for n, v in early.items()) + " (max over t < 0.5 s)",
-        "criterion": f"≤ {PAPER_FIRST_STEPS_ITERATIONS} at eq (33)'s tolerance (no cap)",
+        "criterion": f"≤ {PAPER_FIRST_STEPS_ITERATIONS} to a checked answer (no cap)",
         "meets": all(v <= PAPER_FIRST_STEPS_ITERATIONS for v in early.values()) if early else None,
     })
     steady = {n: s["iterations"]["median_after_0_5s"] for n, s in summ.items()}
