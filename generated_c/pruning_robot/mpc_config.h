@@ -37,26 +37,34 @@ typedef double mpc_float;
 #define MPC_CHECK_INTERVAL 1     /* stopping test every this many iterations */
 #define MPC_SIGMA 1e-06
 #define MPC_ALPHA 1.6
-#define MPC_EPS_ABS 1e-07
-#define MPC_EPS_REL 1e-08
-#define MPC_SOFT_WEIGHT 1000.0  /* l1 penalty on state-bound violation */
+#define MPC_EPS_ABS 0.001
+#define MPC_EPS_REL 0.001
+#define MPC_SOFT_WEIGHT 3300000.0  /* l1 penalty on state-bound violation */
+/* Polish (templates/mpc_polish.c.j2): when eq (33) passes, the active set the iterate suggests is
+ * solved exactly and checked; only a checked answer is MPC_SOLVED: inputs within their bounds to
+ * POLISH_TOL_U (N), states within theirs to POLISH_TOL_X (rad, rad/s), multipliers of the right
+ * sign to POLISH_TOL_Y x the problem's scale, the free inputs stationary to the same. */
+#define MPC_POLISH_PASSES 8
+#define MPC_POLISH_RHO 293076302.5769943
+#define MPC_POLISH_TOL_U 8e-08
+#define MPC_POLISH_TOL_X 6.981317007977318e-10
+#define MPC_POLISH_TOL_Y 1e-09
 #define MPC_INPUT_LIMIT 1000000000.0  /* larger |x0|, |ref| (and NaN, Inf) are invalid */
 #define MPC_UNCONSTRAINED_SHORTCUT 1
 #define MPC_RHO_LEVELS 5         /* precomputed factorisations: rho x 10^(i - 2) */
 #define MPC_ADAPT_INTERVAL 25    /* rho ladder step (OSQP's rule) every this many iterations */
-/* rho: input rows 0.1, state rows 30.
- * chosen at generation by a grid search (3x4 base values,
+/* rho: input rows 0.3, state rows 100.
+ * chosen at generation by a coordinate search (6 of 3x4 base values,
  * ladder x10^(-2..2), adapted every 25 iterations)
- * for the fewest iterations in the worst case, then on average, over 32 QPs with an
- * active bound: 12 cold from the check distribution and 20 warm steps of
- * 4 flights from hover to its references (seed 2, eps_abs 1e-07,
- * eps_rel 1e-08): worst 105 iterations, mean 48.9, worst error 1.7e-05 N
- * against the exact optimum (target 0.005 N).
- * soft state-bound weight 1000: max(1000, 10x the largest state multiplier, 46.6, of
- * the hard QP's exact optimum (DAQP) over 100 feasible states within 0.5x the bounds, seed 4).
- * Over 95 feasible states within the full bounds (seed 5) it covers 93 %:
- * the rest (multipliers up to 3.26e+05, near the edge of feasibility) get a soft answer
- * that trades a small state-bound violation for input effort.
+ * for the fewest iterations in the worst case, then on average, over 68 QPs with an
+ * active bound, solved by the solver's own numpy twin: of 48 cold states of the check
+ * distribution (seed 2) and 5 warm steps of 6 flights from hover to
+ * references drawn with seed 3 (eps_abs 0.001, eps_rel 0.001):
+ * worst 25 iterations, mean 19.0, every answer checked by the polish (accuracy does not depend on rho).
+ * soft state-bound weight 3.3e+06: max(1000, 10x the largest state multiplier of
+ * the hard QP's exact optimum (DAQP): 3.26e+05 over 95 feasible states within the full bounds
+ * (seed 5), 46.6 over 100 within 0.5x the bounds (seed 4)).  A feasible state
+ * closer to the edge of feasibility than every sampled one may need more and gets the soft answer.
  * stopping test every 1 iteration(s) (solver.check_interval): its primal part
  * comes with the iteration's forward pass, its dual part (two adjoint passes) is formed only when
  * the primal part passes, at a rho step and at the cap.
@@ -65,12 +73,15 @@ typedef double mpc_float;
 /* Offset-free, delay-aware mpc_step ([estimator] of the robot file; gains computed offline) */
 #define MPC_ESTIMATOR 1
 #define MPC_ND 3              /* disturbance torques (roll, pitch, yaw), N m */
-#define MPC_DELAY 0           /* nominal measurement delay, steps */
+#define MPC_DELAY 0           /* nominal measurement delay, steps (the shortest of the band) */
+#define MPC_DELAY_MAX 5       /* the longest possible delay, steps */
+#define MPC_DELAY_HYPOTHESES 6    /* observers, one per delay of the band */
 #define MPC_FEEDFORWARD 1     /* input targets from the reference's own torque */
 #define MPC_BLS_MAX_ITER 50    /* working-set changes of the input target's box least squares */
 /* observer: steady-state Kalman gain (DARE); noise angle 0.1 deg, rate 0.5 deg/s, */
 /* process 0.01 per state, disturbance walk 0.1 rad/s^2 x J; slowest error pole |z| = 0.904525 */
 /* d estimate clamped to +-330.6, 388.3, 6.327 N m (4x the rotors' authority) */
+/* measurement delay identified in [0, 5] steps (one observer each, innovation scores over 0.5 s, switch at 0.6928 lower), 0 assumed at start */
 
 #ifdef __cplusplus
 }

@@ -44,6 +44,7 @@ extern const mpc_float mpc_min_norm_T[MPC_ND * MPC_NU];  /* least N-norm rotor f
 extern const mpc_float mpc_bls_H[MPC_NU * MPC_NU];  /* T'(Ed'M Ed)T + reg: box least squares Hessian */
 extern const mpc_float mpc_bls_WT[MPC_ND * MPC_NU];  /* (Ed'M Ed) T: box least squares linear term */
 extern const mpc_float mpc_d_limit[MPC_ND];  /* box on the disturbance estimate, N m */
+extern const mpc_float mpc_innov_weight[MPC_NX * MPC_NX];  /* S^-1, S = C P C' + V: innovation covariance (scores the delay hypotheses), row-major */
 
 #ifdef __cplusplus
 }

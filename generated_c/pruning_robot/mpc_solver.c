@@ -73,6 +73,13 @@ static struct {
     real aff[NXH];      /* affine term of the dynamics per stage: B u_target,k + Ed d */
     real dist[MPC_ND];     /* disturbance estimate of the next solve (0 for a plain solve) */
     int in_step;        /* 1 while mpc_step runs the solve */
+    /* polish (mpc_polish.c.j2): classes, multipliers and the factorisation of one active set */
+    signed char cls_u[N];   /* 0 free, +-1 at the upper / lower bound */
+    signed char cls_x[NXH]; /* 0 inactive, +-1 active, +-2 violated (soft) */
+    real lam[NXH];      /* state-row multipliers (augmented Lagrangian estimate) */
+    real pyu[N];        /* input-row multipliers of the polished answer */
+    real pK[N * NX];    /* Riccati gains of the active set, per stage */
+    real pS[NX * NX], pSn[NX * NX], pSB[NX * NU], pG[NU * NU], pAcl[NX * NX], pT[NX * NX], pRK[NU * NX];
 } ws;
 
 /* ---------------------------------------------------------------- small dense kernels */
@@ -561,6 +568,423 @@ static void adopt_targets(void)
     }
 }
 
+/* ---------------------------------------------------------- polish: checked exact solve
+ * Included into mpc_solver.c; numpy twin: codegen/polish.py (same classes, same passes).
+ *
+ * The rows an ADMM iterate says are active (OSQP's rule) become equalities; the LQ problem with
+ * those equalities is solved exactly by a Riccati recursion factorised for this active set
+ * (a fixed input is eliminated at its stage; an active state row gets an augmented-Lagrangian
+ * term whose multiplier is refined pass by pass).  The answer is accepted only when it meets the
+ * KKT conditions of the QP: inputs within their bounds to POLISH_TOL_U (N), states within theirs
+ * to POLISH_TOL_X, every multiplier of the right sign (soft state rows: at most SOFT_WEIGHT), the
+ * free inputs stationary.  Otherwise the classes are corrected (primal-dual active set) and the
+ * next pass re-solves, up to POLISH_PASSES times; the ADMM iterate is left untouched. */
+
+/* Linear term and extra diagonal weight of state row j (stage k = j / NX) in the polish's LQ
+ * problem: c + (+-w on a violated row) + (lam - rho b on an active row). */
+static real polish_ct(int j)
+{
+    const int cls = ws.cls_x[j];
+    real v = ws.c[j];
+    if (cls == 2) {
+        v += (real)MPC_SOFT_WEIGHT;
+    } else if (cls == -2) {
+        v -= (real)MPC_SOFT_WEIGHT;
+    } else if (cls != 0) {
+        v += ws.lam[j] - (real)MPC_POLISH_RHO * (cls > 0 ? ws.hi_x[j] : ws.lo_x[j]);
+    }
+    return v;
+}
+
+/* S = W_k + diag(rho on the active state rows of stage k). */
+static void polish_weight(real *restrict S, int k)
+{
+    const real *restrict Wk = stage_weight(k);
+    int i;
+    for (i = 0; i < NX * NX; ++i) {
+        S[i] = Wk[i];
+    }
+    for (i = 0; i < NX; ++i) {
+        const int cls = ws.cls_x[k * NX + i];
+        if (cls == 1 || cls == -1) {
+            S[i * NX + i] += (real)MPC_POLISH_RHO;
+        }
+    }
+}
+
+/* Classes from the ADMM iterate: inputs 0 free, +-1 at the upper / lower bound; state rows 0
+ * inactive, +-1 active, +-2 violated (z beyond the bound: the prox put it there, multiplier +-w). */
+static void polish_classify(void)
+{
+    int k, i;
+    for (k = 0; k < H; ++k) {
+        for (i = 0; i < NU; ++i) {
+            const int j = k * NU + i;
+            const real lo = ws.lo_u[k * NU + i], hi = ws.hi_u[k * NU + i];
+            const real z = ws.z_u[j], y = ws.y_u[j];
+            ws.cls_u[j] = (signed char)(hi - z < y ? 1 : (z - lo < -y ? -1 : 0));
+        }
+    }
+    for (i = 0; i < NXH; ++i) {
+        const real z = ws.z_x[i], y = ws.y_x[i], lo = ws.lo_x[i], hi = ws.hi_x[i];
+        const int cls = z > hi ? 2 : z < lo ? -2 : hi - z < y ? 1 : z - lo < -y ? -1 : 0;
+        ws.cls_x[i] = (signed char)cls;
+        ws.lam[i] = (cls == 1 || cls == -1) ? y : (real)0;
+    }
+}
+
+/* In-place LDL' of the symmetric NU x NU matrix G (lower triangle used; D on the diagonal) and
+ * the solve of G X = R for the rows of R (NU x cols, row-major).  0 on a pivot that is not
+ * positive or not finite (then the polish fails). */
+static int ldl_solve(real *restrict G, real *restrict R, int cols)
+{
+    int i, j, m, c;
+    for (j = 0; j < NU; ++j) {
+        real dj = G[j * NU + j];
+        for (m = 0; m < j; ++m) {
+            dj -= G[j * NU + m] * G[j * NU + m] * G[m * NU + m];
+        }
+        if (!(dj > (real)0) || !is_finite(dj)) {
+            return 0;
+        }
+        G[j * NU + j] = dj;
+        for (i = j + 1; i < NU; ++i) {
+            real v = G[i * NU + j];
+            for (m = 0; m < j; ++m) {
+                v -= G[i * NU + m] * G[j * NU + m] * G[m * NU + m];
+            }
+            G[i * NU + j] = v / dj;
+        }
+    }
+    for (c = 0; c < cols; ++c) {
+        for (i = 0; i < NU; ++i) {               /* L y = r */
+            real v = R[i * cols + c];
+            for (m = 0; m < i; ++m) {
+                v -= G[i * NU + m] * R[m * cols + c];
+            }
+            R[i * cols + c] = v;
+        }
+        for (i = 0; i < NU; ++i) {
+            R[i * cols + c] /= G[i * NU + i];
+        }
+        for (i = NU - 1; i >= 0; --i) {          /* L' x = y */
+            real v = R[i * cols + c];
+            for (m = i + 1; m < NU; ++m) {
+                v -= G[m * NU + i] * R[m * cols + c];
+            }
+            R[i * cols + c] = v;
+        }
+    }
+    return 1;
+}
+
+/* The equality-constrained LQ problem of the current classes: backward Riccati recursion
+ * factorised here (gains into ws.pK, feed-forward into ws.d), forward pass U -> ws.xt,
+ * X = Gamma U -> ws.gxt.  0 on a breakdown. */
+static int polish_solve(void)
+{
+    real *restrict S = ws.pS, *restrict SB = ws.pSB, *restrict G = ws.pG;
+    real *restrict Acl = ws.pAcl, *restrict T = ws.pT, *restrict RK = ws.pRK;
+    real s[NX], sn[NX], g[NU], b[NU], Rd[NU], t[NX], xk[NX];
+    real KD[NU * (NX + 1)];          /* [K_k | d_k] rows, solved together */
+    int k, i, j, m;
+
+    polish_weight(S, H - 1);
+    for (i = 0; i < NX; ++i) {
+        s[i] = polish_ct((H - 1) * NX + i);
+    }
+    for (k = H - 1; k >= 0; --k) {
+        for (i = 0; i < NX; ++i) {                          /* SB = S B */
+            for (j = 0; j < NU; ++j) {
+                real v = (real)0;
+                for (m = 0; m < NX; ++m) {
+                    v += S[i * NX + m] * mpc_B[m * NU + j];
+                }
+                SB[i * NU + j] = v;
+            }
+        }
+        for (i = 0; i < NU; ++i) {                          /* G = R + B'SB, g = B's */
+            real v = (real)0;
+            for (j = 0; j < NU; ++j) {
+                real gij = mpc_input2[i * NU + j];
+                for (m = 0; m < NX; ++m) {
+                    gij += mpc_B[m * NU + i] * SB[m * NU + j];
+                }
+                G[i * NU + j] = gij;
+            }
+            for (m = 0; m < NX; ++m) {
+                v += mpc_B[m * NU + i] * s[m];
+            }
+            g[i] = v;
+        }
+        for (i = 0; i < NU; ++i) {
+            const int cls = ws.cls_u[k * NU + i];
+            b[i] = cls > 0 ? ws.hi_u[k * NU + i] : cls < 0 ? ws.lo_u[k * NU + i] : (real)0;
+        }
+        for (i = 0; i < NU; ++i) {                          /* right-hand sides [SB'A | d] */
+            const int fixed = ws.cls_u[k * NU + i] != 0;
+            real v = g[i];
+            for (j = 0; j < NU; ++j) {
+                v += G[i * NU + j] * b[j];
+            }
+            for (j = 0; j < NX; ++j) {
+                real a = (real)0;
+                if (!fixed) {
+                    for (m = 0; m < NX; ++m) {
+                        a += SB[m * NU + i] * mpc_A[m * NX + j];
+                    }
+                }
+                KD[i * (NX + 1) + j] = a;
+            }
+            KD[i * (NX + 1) + NX] = fixed ? b[i] : -v;
+        }
+        for (i = 0; i < NU; ++i) {                          /* fixed inputs: identity rows */
+            for (j = 0; j < NU; ++j) {
+                if (ws.cls_u[k * NU + i] != 0 || ws.cls_u[k * NU + j] != 0) {
+                    T[i * NU + j] = i == j ? (real)1 : (real)0;
+                } else {
+                    T[i * NU + j] = G[i * NU + j];
+                }
+            }
+        }
+        if (!ldl_solve(T, KD, NX + 1)) {
+            return 0;
+        }
+        for (i = 0; i < NU; ++i) {
+            for (j = 0; j < NX; ++j) {
+                ws.pK[(k * NU + i) * NX + j] = KD[i * (NX + 1) + j];
+            }
+            ws.d[k * NU + i] = KD[i * (NX + 1) + NX];
+        }
+        if (k > 0) {
+            const real *restrict Kk = ws.pK + k * NU * NX;
+            const real *restrict dk = ws.d + k * NU;
+            for (i = 0; i < NX; ++i) {                      /* Acl = A - B K, t = S B d + s */
+                real v = s[i];
+                for (j = 0; j < NX; ++j) {
+                    real a = mpc_A[i * NX + j];
+                    for (m = 0; m < NU; ++m) {
+                        a -= mpc_B[i * NU + m] * Kk[m * NX + j];
+                    }
+                    Acl[i * NX + j] = a;
+                }
+                for (m = 0; m < NU; ++m) {
+                    v += SB[i * NU + m] * dk[m];
+                }
+                t[i] = v;
+            }
+            for (i = 0; i < NU; ++i) {                      /* Rd = R d, RK = R K */
+                real v = (real)0;
+                for (m = 0; m < NU; ++m) {
+                    v += mpc_input2[i * NU + m] * dk[m];
+                }
+                Rd[i] = v;
+                for (j = 0; j < NX; ++j) {
+                    real a = (real)0;
+                    for (m = 0; m < NU; ++m) {
+                        a += mpc_input2[i * NU + m] * Kk[m * NX + j];
+                    }
+                    RK[i * NX + j] = a;
+                }
+            }
+            for (i = 0; i < NX; ++i) {                      /* s = ct - K'Rd + Acl't */
+                real v = polish_ct((k - 1) * NX + i);
+                for (m = 0; m < NU; ++m) {
+                    v -= Kk[m * NX + i] * Rd[m];
+                }
+                for (m = 0; m < NX; ++m) {
+                    v += Acl[m * NX + i] * t[m];
+                }
+                sn[i] = v;
+            }
+            for (i = 0; i < NX; ++i) {                      /* T = S Acl */
+                for (j = 0; j < NX; ++j) {
+                    real v = (real)0;
+                    for (m = 0; m < NX; ++m) {
+                        v += S[i * NX + m] * Acl[m * NX + j];
+                    }
+                    T[i * NX + j] = v;
+                }
+            }
+            polish_weight(S, k - 1);                        /* S = W~ + K'RK + Acl'S Acl */
+            for (i = 0; i < NX; ++i) {
+                for (j = 0; j < NX; ++j) {
+                    real v = (real)0;
+                    for (m = 0; m < NU; ++m) {
+                        v += Kk[m * NX + i] * RK[m * NX + j];
+                    }
+                    for (m = 0; m < NX; ++m) {
+                        v += Acl[m * NX + i] * T[m * NX + j];
+                    }
+                    ws.pSn[i * NX + j] = S[i * NX + j] + v;
+                }
+            }
+            for (i = 0; i < NX; ++i) {
+                for (j = 0; j < NX; ++j) {
+                    S[i * NX + j] = (real)0.5 * (ws.pSn[i * NX + j] + ws.pSn[j * NX + i]);
+                }
+                s[i] = sn[i];
+            }
+        }
+    }
+    zero(xk, NX);
+    for (k = 0; k < H; ++k) {
+        b_minus_m_x(ws.xt + k * NU, ws.d + k * NU, ws.pK + k * NU * NX, xk, NU, NX);
+        model_step(ws.gxt + k * NX, xk, ws.xt + k * NU);
+        for (i = 0; i < NX; ++i) {
+            xk[i] = ws.gxt[k * NX + i];
+        }
+    }
+    return 1;
+}
+
+/* KKT check of the polished U (ws.xt), X (ws.gxt); on failure the class corrections.  The
+ * multipliers: state rows into ws.lam (active: lam + rho (X - b), violated: +-w), input rows
+ * y_u = -(R U + Gamma'(W X + c + lam)) into ws.pyu (0 on the free rows).  Returns 1 on success. */
+static int polish_check(real *prim_out, real *stat_out)
+{
+    const real w = (real)MPC_SOFT_WEIGHT, rho = (real)MPC_POLISH_RHO;
+    const real tol_u = (real)MPC_POLISH_TOL_U, tol_x = (real)MPC_POLISH_TOL_X;
+    real lam[NX], nxt[NX], v[NX];
+    real scale = ws.q_norm, prim_u = (real)0, prim_x = (real)0, stat = (real)0, ty;
+    int ok = 1, k, i;
+
+    for (i = 0; i < NXH; ++i) {
+        const int cls = ws.cls_x[i];
+        const real X = ws.gxt[i];
+        if (cls == 1 || cls == -1) {
+            ws.lam[i] += rho * (X - (cls > 0 ? ws.hi_x[i] : ws.lo_x[i]));
+            scale = maxr(scale, absr(ws.lam[i]));   /* not the violated rows' w: it would loosen ty */
+        } else {
+            ws.lam[i] = cls == 2 ? w : cls == -2 ? -w : (real)0;
+        }
+    }
+    /* y_u = -(R U + Gamma' v), v_k = W_k X_k + c_k + lam_k, by the adjoint recursion */
+    for (k = H - 1; k >= 0; --k) {
+        for (i = 0; i < NX; ++i) {
+            v[i] = ws.c[k * NX + i] + ws.lam[k * NX + i];
+        }
+        acc_mt_x(v, stage_weight(k), ws.gxt + k * NX, NX, NX);
+        if (k == H - 1) {
+            for (i = 0; i < NX; ++i) {
+                lam[i] = v[i];
+            }
+        } else {
+            for (i = 0; i < NX; ++i) {
+                nxt[i] = v[i];
+            }
+            acc_mt_x(nxt, mpc_A, lam, NX, NX);
+            for (i = 0; i < NX; ++i) {
+                lam[i] = nxt[i];
+            }
+        }
+        for (i = 0; i < NU; ++i) {
+            ws.pyu[k * NU + i] = (real)0;
+        }
+        acc_mt_x(ws.pyu + k * NU, mpc_input2, ws.xt + k * NU, NU, NU);
+        acc_mt_x(ws.pyu + k * NU, mpc_B, lam, NX, NU);
+        for (i = 0; i < NU; ++i) {
+            ws.pyu[k * NU + i] = -ws.pyu[k * NU + i];
+            scale = maxr(scale, absr(ws.pyu[k * NU + i]));
+        }
+    }
+    ty = (real)MPC_POLISH_TOL_Y * maxr(scale, (real)1);
+    for (k = 0; k < H; ++k) {
+        for (i = 0; i < NU; ++i) {
+            const int j = k * NU + i, cls = ws.cls_u[j];
+            const real lo = ws.lo_u[k * NU + i], hi = ws.hi_u[k * NU + i];
+            const real U = ws.xt[j], y = ws.pyu[j];
+            if (!is_finite(U)) {
+                ok = 0;
+            }
+            if (cls == 0) {
+                const real e = maxr(U - hi, lo - U);
+                prim_u = maxr(prim_u, e);
+                stat = maxr(stat, absr(y));
+                if (!(e <= tol_u)) {
+                    ok = 0;
+                    ws.cls_u[j] = (signed char)(U > hi + tol_u ? 1 : U < lo - tol_u ? -1 : 0);
+                }
+                ws.pyu[j] = (real)0;
+            } else if ((cls > 0 && y < -ty) || (cls < 0 && y > ty)) {
+                ok = 0;
+                ws.cls_u[j] = 0;
+            }
+        }
+    }
+    if (!(stat <= ty)) {
+        ok = 0;
+    }
+    for (i = 0; i < NXH; ++i) {
+        const int cls = ws.cls_x[i];
+        const real X = ws.gxt[i], lo = ws.lo_x[i], hi = ws.hi_x[i], l = ws.lam[i];
+        real e;
+        int next = cls;
+        if (!is_finite(X)) {
+            ok = 0;
+        }
+        if (cls == 0) {
+            e = maxr(X - hi, lo - X);
+            next = X > hi + tol_x ? 1 : X < lo - tol_x ? -1 : 0;
+        } else if (cls == 1 || cls == -1) {
+            e = absr(X - (cls > 0 ? hi : lo));
+            if ((cls > 0 && (l < -ty || l > w + ty)) || (cls < 0 && (l > ty || l < -w - ty))) {
+                ok = 0;
+                next = cls * l < -ty ? 0 : 2 * cls;
+            }
+        } else {
+            e = cls > 0 ? hi - X : X - lo;
+            next = cls > 0 ? (X < hi - tol_x ? 1 : 2) : (X > lo + tol_x ? -1 : -2);
+        }
+        prim_x = maxr(prim_x, e);
+        if (!(e <= tol_x)) {
+            ok = 0;
+        }
+        ws.cls_x[i] = (signed char)next;
+    }
+    *prim_out = maxr(prim_u, prim_x);
+    *stat_out = stat;
+    return ok;
+}
+
+/* One polish attempt from the current ADMM iterate: 1 when the checked answer is in ws.xt
+ * (U), ws.gxt (X), ws.pyu, ws.lam (multipliers). */
+static int polish(real *prim_out, real *stat_out)
+{
+    int pass, i;
+    polish_classify();
+    for (pass = 0; pass < MPC_POLISH_PASSES; ++pass) {
+        int ok;
+        if (!polish_solve()) {
+            return 0;
+        }
+        ok = polish_check(prim_out, stat_out);
+        if (ok) {
+            return 1;
+        }
+        for (i = 0; i < NXH; ++i) {       /* a row that stays or becomes active keeps lam */
+            if (!(ws.cls_x[i] == 1 || ws.cls_x[i] == -1)) {
+                ws.lam[i] = (real)0;
+            }
+        }
+    }
+    return 0;
+}
+
+/* A successful polish: its answer and multipliers become the iterate (and the next warm start). */
+static void adopt_polish(void)
+{
+    int i;
+    for (i = 0; i < N; ++i) {
+        ws.x[i] = ws.xt[i];
+        ws.y_u[i] = ws.pyu[i];
+    }
+    for (i = 0; i < NXH; ++i) {
+        ws.gx[i] = ws.gxt[i];
+        ws.y_x[i] = ws.lam[i];
+    }
+}
+
 /* ------------------------------------------------------------------ public API */
 
 void mpc_reset(void)
@@ -617,6 +1041,9 @@ int mpc_solve_trace(const mpc_float x0[NX], const mpc_float ref[NXH],
     int iterations = 0;
     int accepted = 0;
     int k, i, it;
+    const int warm_start = ws.warm;
+    int polished = 0, next_polish = 0;
+    real pol_prim = (real)0, pol_dual = (real)0;
 
     /* Reject missing arguments, then NaN, Inf and huge values before any arithmetic: each
      * test is false for NaN.  Nothing is written through a NULL u (finish checks it). */
@@ -668,7 +1095,10 @@ int mpc_solve_trace(const mpc_float x0[NX], const mpc_float ref[NXH],
         for (i = 0; i < NXH; ++i) {
             ws.z_x[i] = clampr(ws.gx[i], ws.lo_x[i], ws.hi_x[i]);
         }
-        for (it = 1; it <= MPC_MAX_ITER; ++it) {
+        if (warm_start) {
+            polished = polish(&pol_prim, &pol_dual);   /* the warm start's active set, before any iteration */
+        }
+        for (it = 1; it <= MPC_MAX_ITER && !polished; ++it) {
             admm_iteration(&prim, &pscale);
             iterations = it;
             if (cost_trace && it <= cost_trace_len) {
@@ -686,14 +1116,37 @@ int mpc_solve_trace(const mpc_float x0[NX], const mpc_float ref[NXH],
                 if (prim_ok || adapt || it == MPC_MAX_ITER) {
                     dual_residual(&dual, &dscale);
                     if (prim_ok && dual <= eps_abs + eps_rel * dscale) {
-                        status = MPC_SOLVED;
-                        break;
+                        /* eq (33) met: check the active set it suggests by an exact solve */
+                        if (it >= next_polish) {
+                            if (polish(&pol_prim, &pol_dual)) {
+                                polished = 1;
+                                break;
+                            }
+                            next_polish = it + MPC_ADAPT_INTERVAL;
+                        }
                     }
                     if (adapt) {
+                        /* also at every rho step: the active set is often right before eq (33) holds */
+                        if (it >= next_polish) {
+                            if (polish(&pol_prim, &pol_dual)) {
+                                polished = 1;
+                                break;
+                            }
+                            next_polish = it + MPC_ADAPT_INTERVAL;
+                        }
                         ws.level = adapt_level(ws.level, prim, pscale, dual, dscale);
                     }
                 }
             }
+        }
+        if (!polished && iterations == MPC_MAX_ITER) {
+            polished = polish(&pol_prim, &pol_dual);   /* at the cap: one last attempt */
+        }
+        if (polished) {
+            adopt_polish();
+            prim = pol_prim;
+            dual = pol_dual;
+            status = MPC_SOLVED;
         }
     }
     ws.warm = 1;
@@ -744,8 +1197,11 @@ int mpc_solve(const mpc_float x0[NX], const mpc_float ref[NXH],
  * Disturbance model: x+ = A x + B u + Ed d, d+ = d (a constant torque on each axis, N m;
  * B = Ed T).  Observer: steady-state Kalman filter in current form, gain mpc_est_L computed
  * offline (DARE), driven by the command actually applied, d clamped to +-mpc_d_limit.
- * Delay: the measurement is MPC_DELAY step(s) old; the estimate of its time is predicted
- * forward with the commands already sent (a static buffer).  Targets: the rotor forces that
+ * Delay: the measurement is DELAY + h step(s) old, h < MPC_DELAY_HYPOTHESES unknown: one
+ * observer per h (same gain, each driven by the command applied at its measurement's time) scores
+ * its innovations (weighted mean of nu' S^-1 nu), the best-scoring h is flown (a switch needs a
+ * score lower by delay_switch_margin: twice its standard deviation under the noise model); its
+ * estimate is predicted forward over its delay with the commands already sent (a static buffer).  Targets: the rotor forces that
  * give the torque the reference needs minus d (least N-norm inside the box, else the closest
  * achievable torque within it).  QP in v = u - u_target: the free response carries
  * B u_target,k + Ed d, the input bounds are per stage, the factorisations are unchanged.
@@ -753,21 +1209,34 @@ int mpc_solve(const mpc_float x0[NX], const mpc_float ref[NXH],
 
 #define ND MPC_ND
 #define NZ (NX + ND)
-#define DELAY_SLOTS (MPC_DELAY > 0 ? MPC_DELAY : 1)
+#define NH MPC_DELAY_HYPOTHESES
+#define DELAY_SLOTS (MPC_DELAY_MAX > 0 ? MPC_DELAY_MAX : 1)
+
+static const real delay_forget = (real)0.9801986733067553;   /* score weight of the past (window 0.5 s) */
+static const real delay_switch_margin = (real)0.6928087763878106;   /* score lead that switches the delay */
 
 static struct {
-    real z_prior[NZ];   /* a-priori estimate [x; d] of the time the next measurement is taken */
-    real z_post[NZ];    /* corrected estimate of the current measurement's time */
-    real sent[DELAY_SLOTS * NU];   /* commands of the last DELAY steps (deviation), oldest first */
-    int started;        /* 0 until the first valid measurement */
+    real z_prior[NH * NZ];   /* per delay: a-priori estimate [x; d] of its next measurement's time */
+    real z_post[NH * NZ];    /* per delay: corrected estimate of its current measurement's time */
+    real score[NH];          /* per delay: weighted mean of its innovations' nu' S^-1 nu */
+    real sent[DELAY_SLOTS * NU];   /* commands of the last DELAY_MAX steps (deviation), oldest first */
+    int selected;            /* the delay flown: DELAY + selected steps */
+    int started;             /* 0 until the first valid measurement */
 } est;
 
 void mpc_estimator_reset(void)
 {
-    zero(est.z_prior, NZ);
-    zero(est.z_post, NZ);
+    zero(est.z_prior, NH * NZ);
+    zero(est.z_post, NH * NZ);
+    zero(est.score, NH);
     zero(est.sent, DELAY_SLOTS * NU);
+    est.selected = 0;
     est.started = 0;
+}
+
+int mpc_delay_estimate(void)
+{
+    return MPC_DELAY + est.selected;
 }
 
 void mpc_disturbance(mpc_float d[MPC_ND])
@@ -777,7 +1246,7 @@ void mpc_disturbance(mpc_float d[MPC_ND])
         return;
     }
     for (i = 0; i < ND; ++i) {
-        d[i] = est.z_prior[NX + i];
+        d[i] = est.z_prior[est.selected * NZ + NX + i];
     }
 }
 
@@ -936,26 +1405,31 @@ static void input_target(const real tau[ND], real u[NU])
     box_least_squares(g, u);
 }
 
-/* Record the command sent now (deviation) and advance the estimate by one step with the
- * command applied at the measurement's time. */
+/* Record the command sent now (deviation) and advance every delay's estimate by one step with
+ * the command applied at its measurement's time (sent that many steps ago). */
 static void commit(const real u_dev[NU])
 {
-    const real *applied = MPC_DELAY > 0 ? est.sent : u_dev;
     real xn[NX];
-    int i;
-    model_step(xn, est.z_post, applied);
-    acc_mt_x(xn, mpc_Ed_T, est.z_post + NX, ND, NX);
-    for (i = 0; i < NX; ++i) {
-        est.z_prior[i] = xn[i];
+    int i, h;
+    for (h = 0; h < NH; ++h) {
+        const int delay = MPC_DELAY + h;
+        const real *applied = delay > 0 ? est.sent + (MPC_DELAY_MAX - delay) * NU : u_dev;
+        const real *zq = est.z_post + h * NZ;
+        real *zp = est.z_prior + h * NZ;
+        model_step(xn, zq, applied);
+        acc_mt_x(xn, mpc_Ed_T, zq + NX, ND, NX);
+        for (i = 0; i < NX; ++i) {
+            zp[i] = xn[i];
+        }
+        for (i = 0; i < ND; ++i) {
+            zp[NX + i] = zq[NX + i];
+        }
     }
-    for (i = 0; i < ND; ++i) {
-        est.z_prior[NX + i] = est.z_post[NX + i];
-    }
-    for (i = 0; i + NU < MPC_DELAY * NU; ++i) {
+    for (i = 0; i + NU < MPC_DELAY_MAX * NU; ++i) {
         est.sent[i] = est.sent[i + NU];
     }
-    for (i = 0; MPC_DELAY > 0 && i < NU; ++i) {
-        est.sent[(MPC_DELAY - 1) * NU + i] = u_dev[i];
+    for (i = 0; MPC_DELAY_MAX > 0 && i < NU; ++i) {
+        est.sent[(MPC_DELAY_MAX - 1) * NU + i] = u_dev[i];
     }
 }
 
@@ -975,7 +1449,8 @@ int mpc_step_trace(const mpc_float y[MPC_NX], const mpc_float ref[MPC_NXH],
 {
     const real limit = (real)MPC_INPUT_LIMIT;
     real innov[NX], x[NX], xn[NX], tau[ND], x_abs[NX];
-    int k, i, status, valid = y && ref;
+    const real *zsel;
+    int k, i, h, best, delay, status, valid = y && ref;
     for (i = 0; valid && i < NX; ++i) {
         valid = y[i] >= -limit && y[i] <= limit;
     }
@@ -986,7 +1461,7 @@ int mpc_step_trace(const mpc_float y[MPC_NX], const mpc_float ref[MPC_NXH],
         /* no measurement: the safe command, and the estimate is only predicted (with it) */
         status = safe_command(MPC_INVALID_INPUT, 0, u, info);
         if (est.started) {
-            for (i = 0; i < NZ; ++i) {
+            for (i = 0; i < NH * NZ; ++i) {
                 est.z_post[i] = est.z_prior[i];
             }
             commit_output();
@@ -994,32 +1469,59 @@ int mpc_step_trace(const mpc_float y[MPC_NX], const mpc_float ref[MPC_NXH],
         return status;
     }
 
-    /* estimator update at the measurement's time */
+    /* estimator update at each delay's measurement time */
     if (!est.started) {
-        for (i = 0; i < NX; ++i) {
-            est.z_prior[i] = y[i] - mpc_x_trim[i];
+        for (h = 0; h < NH; ++h) {
+            for (i = 0; i < NX; ++i) {
+                est.z_prior[h * NZ + i] = y[i] - mpc_x_trim[i];
+            }
+            zero(est.z_prior + h * NZ + NX, ND);
         }
-        zero(est.z_prior + NX, ND);
         est.started = 1;
     }
-    for (i = 0; i < NX; ++i) {
-        innov[i] = (y[i] - mpc_x_trim[i]) - est.z_prior[i];
+    for (h = 0; h < NH; ++h) {
+        const real *zp = est.z_prior + h * NZ;
+        real *zq = est.z_post + h * NZ;
+        for (i = 0; i < NX; ++i) {
+            innov[i] = (y[i] - mpc_x_trim[i]) - zp[i];
+        }
+        if (NH > 1) {
+            /* the innovation's nu' S^-1 nu into this delay's score */
+            real w[NX], q = (real)0;
+            zero(w, NX);
+            acc_mt_x(w, mpc_innov_weight, innov, NX, NX);
+            for (i = 0; i < NX; ++i) {
+                q += innov[i] * w[i];
+            }
+            est.score[h] = delay_forget * est.score[h] + ((real)1 - delay_forget) * q;
+        }
+        for (i = 0; i < NZ; ++i) {
+            zq[i] = zp[i];
+        }
+        acc_mt_x(zq, mpc_est_L_T, innov, NX, NZ);
+        for (i = 0; i < ND; ++i) {
+            zq[NX + i] = clampr(zq[NX + i], -mpc_d_limit[i], mpc_d_limit[i]);
+        }
     }
-    for (i = 0; i < NZ; ++i) {
-        est.z_post[i] = est.z_prior[i];
+    best = 0;
+    for (h = 1; h < NH; ++h) {
+        if (est.score[h] < est.score[best]) {
+            best = h;
+        }
     }
-    acc_mt_x(est.z_post, mpc_est_L_T, innov, NX, NZ);
-    for (i = 0; i < ND; ++i) {
-        est.z_post[NX + i] = clampr(est.z_post[NX + i], -mpc_d_limit[i], mpc_d_limit[i]);
+    if (est.score[best] < est.score[est.selected] - delay_switch_margin) {
+        est.selected = best;
     }
+    zsel = est.z_post + est.selected * NZ;
+    delay = MPC_DELAY + est.selected;
 
-    /* delay compensation: predict over the delay with the commands already sent */
+    /* delay compensation: predict over the delay flown with the commands already sent */
     for (i = 0; i < NX; ++i) {
-        x[i] = est.z_post[i];
+        x[i] = zsel[i];
     }
-    for (k = 0; k < MPC_DELAY; ++k) {
-        model_step(xn, x, est.sent + k * NU);
-        acc_mt_x(xn, mpc_Ed_T, est.z_post + NX, ND, NX);
+    for (k = 0; k < delay; ++k) {
+        model_step(xn, x, est.sent + (MPC_DELAY_MAX - delay + k) * NU);
+        acc_mt_x(xn, mpc_Ed_T, zsel + NX, ND, NX);
         for (i = 0; i < NX; ++i) {
             x[i] = xn[i];
         }
@@ -1027,7 +1529,7 @@ int mpc_step_trace(const mpc_float y[MPC_NX], const mpc_float ref[MPC_NXH],
 
     /* input targets */
     for (i = 0; i < ND; ++i) {
-        ws.dist[i] = est.z_post[NX + i];
+        ws.dist[i] = zsel[NX + i];
     }
     for (k = H - 1; k >= 0; --k) {
         /* tau_k = torque_ls (r_{k+1} - A r_k) - d, deviations; tau_0 repeats tau_1 */

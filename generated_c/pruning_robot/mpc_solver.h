@@ -52,8 +52,8 @@ const mpc_float *mpc_input_sequence(void);
 /* Clear the warm start: the next solve starts cold. */
 void mpc_reset(void);
 
-/* The whole controller (issue 11): from the measurement y[NX] (absolute, taken MPC_DELAY
- * step(s) ago) and the reference r_1..r_H, update the disturbance observer, predict the state over
+/* The whole controller (issue 11): from the measurement y[NX] (absolute, taken MPC_DELAY to
+ * MPC_DELAY_MAX step(s) ago) and the reference r_1..r_H, update the disturbance observer, predict the state over
  * the delay with the commands already sent, form the input targets and solve the offset-free QP;
  * writes the command u[NU] (absolute) and returns the solve's status, with the guarantees of
  * mpc_solve.  A NULL, NaN, Inf or out-of-range y or ref is MPC_INVALID_INPUT: the safe
@@ -71,6 +71,10 @@ void mpc_estimator_reset(void);
 
 /* The current disturbance estimate d[ND]: torque about roll, pitch, yaw (body axes), N m. */
 void mpc_disturbance(mpc_float d[MPC_ND]);
+
+/* The measurement delay flown now, steps: MPC_DELAY until the observers' innovation scores
+ * identify another within [MPC_DELAY, MPC_DELAY_MAX]. */
+int mpc_delay_estimate(void);
 
 /* The QP of the last solve, in deviations from the trim: its initial state x0[NX] (the
  * delay-compensated estimate), the input targets u_target[N] and the disturbance d[ND] of its
