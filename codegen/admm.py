@@ -1,7 +1,10 @@
 """The ADMM solver (paper eqs 11–14, Algorithm 1, stopping rule eq 33) — numpy reference.
 
 This is, step for step, what the generated C does; the C in double matches it to 1e-10,
-iteration for iteration.  It is also the tool the generator uses offline to choose ρ.
+iteration for iteration.  Here: the settings, the offline factorisation (the const data) and
+:class:`AdmmReference`, the stateful twin of one solver; the iteration itself is
+:func:`codegen.admm_batch.solve_batch` (the twin is its batch of one, the ρ tuning runs it on
+hundreds of QPs at once), the polish :mod:`codegen.polish`.
 
 QP (OSQP form, see :mod:`codegen.condense`):  min ½UᵀPU + qᵀU  s.t.  l ≤ C U ≤ u,
 C = [I; Γ].  One ADMM iteration (OSQP's, with a diagonal ρ per constraint row):
@@ -24,7 +27,7 @@ Before ADMM, the exact unconstrained optimum (one Riccati solve with σ = ρ = 0
 it satisfies every bound it *is* the QP's solution (all multipliers zero) and is returned with
 0 iterations (residuals reported as 0: no stopping test runs).  With a zero input term that
 solve needs only the closed-loop matrices A − BK_k and BG_k⁻¹ in its backward pass
-(:func:`riccati_solve_exact`), half the work of the general one.
+(codegen.admm_batch.exact_solve_b), half the work of the general one.
 
 The stopping test (eq 33) follows the C's cost structure: the primal residual ‖Cx − z‖∞ and its
 scale come with the iteration (the C forms them in the forward pass that updates x, z, y); the
@@ -38,7 +41,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .condense import MpcProblem
-from .admm_batch import solve_batch, tables_of
+from .admm_batch import qp_terms_b, shift_warm_start_b, solve_batch, tables_of
 from .polish import PolishSettings
 
 # Status codes, shared with the generated C (mpc_solver.h).
@@ -71,25 +74,6 @@ class AdmmSettings:
     def __post_init__(self):
         if isinstance(self.polish, dict):          # read back from a context / problem file
             object.__setattr__(self, "polish", PolishSettings(**self.polish))
-
-
-def adapt_level(level: int, levels: int, prim: float, prim_scale: float, dual: float, dual_scale: float) -> int:
-    """OSQP's ρ rule, ρ_new = ρ·sqrt((prim/prim_scale)/(dual/dual_scale)), on a ladder with a
-    factor 10 between levels: move one level up per factor 100 of the squared ratio (rounded at
-    10), without sqrt or log (the C does exactly this)."""
-    num = prim * dual_scale
-    den = dual * prim_scale
-    shift = 0
-    if den <= 0.0:
-        return levels - 1 if num > 0.0 else level
-    r2 = num / den
-    while r2 > 10.0 and level + shift < levels - 1:
-        r2 /= 100.0
-        shift += 1
-    while r2 < 0.1 and level + shift > 0:
-        r2 *= 100.0
-        shift -= 1
-    return level + shift
 
 
 @dataclass(frozen=True)
@@ -126,74 +110,6 @@ def riccati_factor(A: np.ndarray, B: np.ndarray, stage: np.ndarray, terminal: np
         S = stage + A.T @ S @ Acl[k]
         S = 0.5 * (S + S.T)
     return RiccatiFactor(K=K, Ginv=Ginv, Acl=Acl, LbT=LbT)
-
-
-def riccati_solve(fac: RiccatiFactor, A: np.ndarray, B: np.ndarray, g: np.ndarray,
-                  h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Solve K U = g + Γᵀh (K the factorised LQ Hessian) and return (U, ΓU), both H×(·).
-
-    g: H×nu input-row terms, h: H×nx state-row terms for x_1 … x_H.  x_0 = 0.
-    """
-    H = g.shape[0]
-    d = np.empty_like(g)
-    s = h[H - 1].copy()
-    for k in range(H - 1, -1, -1):
-        t = g[k] + B.T @ s
-        d[k] = fac.Ginv[k] @ t
-        if k > 0:
-            s = h[k - 1] + A.T @ s - fac.K[k].T @ t
-    return _forward_pass(fac, A, B, d, h.shape)
-
-
-def _forward_pass(fac: RiccatiFactor, A: np.ndarray, B: np.ndarray, d: np.ndarray,
-                  state_shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """Forward pass of both Riccati solves: u_k = d_k − K_k x_k, x_{k+1} = A x_k + B u_k from x_0 = 0;
-    returns (U, X = ΓU)."""
-    U = np.empty_like(d)
-    X = np.empty(state_shape)
-    x = np.zeros(A.shape[0])
-    for k in range(d.shape[0]):
-        U[k] = d[k] - fac.K[k] @ x
-        x = A @ x + B @ U[k]
-        X[k] = x
-    return U, X
-
-
-def riccati_solve_exact(fac: RiccatiFactor, A: np.ndarray, B: np.ndarray,
-                        h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`riccati_solve` with g = 0 (the unconstrained optimum, h = −c), in the cheaper
-    closed-loop form the C uses: backward d_k = LbT_kᵀ s, s ← h_{k−1} + Acl_kᵀ s (half the work
-    of the general backward pass); forward u_k = d_k − K_k x_k, x ← A x + B u."""
-    H = h.shape[0]
-    d = np.empty((H, B.shape[1]))
-    s = h[H - 1].copy()
-    for k in range(H - 1, -1, -1):
-        d[k] = fac.LbT[k].T @ s
-        if k > 0:
-            s = h[k - 1] + fac.Acl[k].T @ s
-    return _forward_pass(fac, A, B, d, h.shape)
-
-
-def gamma_transpose(A: np.ndarray, B: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Γᵀ v for v = (v_1 … v_H) over the predicted states, by the adjoint recursion."""
-    H = v.shape[0]
-    out = np.empty((H, B.shape[1]))
-    lam = v[H - 1].copy()
-    for k in range(H - 1, -1, -1):
-        out[k] = B.T @ lam
-        if k > 0:
-            lam = v[k - 1] + A.T @ lam
-    return out
-
-
-def gamma_times(A: np.ndarray, B: np.ndarray, U: np.ndarray) -> np.ndarray:
-    """Γ U: predicted state deviations from the free response (x_0 = 0)."""
-    X = np.empty((U.shape[0], A.shape[0]))
-    x = np.zeros(A.shape[0])
-    for k in range(U.shape[0]):
-        x = A @ x + B @ U[k]
-        X[k] = x
-    return X
 
 
 @dataclass(frozen=True)
@@ -309,11 +225,6 @@ class AdmmReference:
             X[k] = x
         return self._objective_of(U, X, ref)
 
-    def _shift_warm_start(self) -> None:
-        self.x = np.vstack([self.x[1:], self.x[-1:]])
-        self.y_u = np.vstack([self.y_u[1:], np.zeros((1, self.y_u.shape[1]))])
-        self.y_x = np.vstack([self.y_x[1:], np.zeros((1, self.y_x.shape[1]))])
-
     # -- the solve ------------------------------------------------------------------------
     def solve(self, x0_abs: np.ndarray, ref_abs: np.ndarray, trace: bool = False,
               offset: tuple[np.ndarray, np.ndarray] | None = None) -> SolveResult:
@@ -336,26 +247,18 @@ class AdmmReference:
         ut_prev = self.ut
         self.ut = np.zeros((H, p.nu)) if offset is None else np.asarray(offset[0], dtype=float).reshape(H, p.nu)
         aff = None if offset is None else np.asarray(offset[1], dtype=float).reshape(H, p.nx)
-        free = np.empty((H, p.nx))
-        xf = x0
-        for k in range(H):
-            xf = A @ xf
-            if aff is not None:
-                xf = xf + aff[k]
-            free[k] = xf
-        W = np.array(self._weights)
-        c = np.einsum("kij,kj->ki", W, free - ref)      # 2 Q̄ (Φx0 − R), per stage
-        lo_x, hi_x = p.x_min - free, p.x_max - free     # state rows, shifted by Φx0
+        one = lambda a: np.asarray(a, dtype=float)[None]   # noqa: E731 -- the batch of one
+        free, c, lo_x, hi_x = (t[0] for t in qp_terms_b(d, one(x0), one(ref), None if aff is None else one(aff)))
         lo_u, hi_u = (p.u_min, p.u_max) if offset is None else (p.u_min - self.ut, p.u_max - self.ut)
 
         result_trace: list[float] = []
         if self.warm:
-            self._shift_warm_start()
+            x, y_u, y_x = shift_warm_start_b(one(self.x), one(self.y_u), one(self.y_x))
+            self.x, self.y_u, self.y_x = x[0], y_u[0], y_x[0]
             self.x = self.x + (np.vstack([ut_prev[1:], ut_prev[-1:]]) - self.ut)
 
         def on_iteration(xb):
             result_trace.append(self.objective(x0, ref, np.clip(xb[0], lo_u, hi_u), aff))
-        one = lambda a: np.asarray(a, dtype=float)[None]   # noqa: E731 -- the batch of one
         out = solve_batch(d, self._tables, np.zeros(1, dtype=int), one(c),
                           one(np.broadcast_to(lo_u, (H, p.nu))), one(np.broadcast_to(hi_u, (H, p.nu))),
                           one(lo_x), one(hi_x), one(self.x), one(self.y_u), one(self.y_x),

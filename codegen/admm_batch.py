@@ -16,7 +16,8 @@ from typing import Callable
 
 import numpy as np
 
-from .polish import _mtv, _mv, gamma_transpose_b, polish
+from .lq_batch import gamma_times_b, gamma_transpose_b, mtv, mv
+from .polish import polish
 
 SOLVED, MAX_ITER = 0, 1
 
@@ -43,17 +44,19 @@ def tables_of(datas) -> Tables:
                   soft_step=np.concatenate([d.soft_step for d in datas]))
 
 
-def riccati_solve_b(T: Tables, row, A, B, g, h):
-    """K U = g + Γᵀh for every sample with its factor row: (U, ΓU)."""
+def riccati_solve_b(Ktab, Ginvtab, row, A, B, g, h):
+    """K U = g + Γᵀh (K the factorised LQ Hessian, x_0 = 0) for every sample with its factor row of
+    the gain tables Ktab (T, H, nu, nx), Ginvtab (T, H, nu, nu): (U, ΓU).  g: (b, H, nu) input-row
+    terms, h: (b, H, nx) state-row terms for x_1 … x_H."""
     nb, H, nu = g.shape
     d = np.empty_like(g)
     s = h[:, H - 1].copy()
     for k in range(H - 1, -1, -1):
         t = g[:, k] + s @ B
-        d[:, k] = _mv(T.Ginv[row, k], t)
+        d[:, k] = mv(Ginvtab[row, k], t)
         if k > 0:
-            s = h[:, k - 1] + s @ A - _mtv(T.K[row, k], t)
-    return forward_b(T.K, row, A, B, d, h.shape)
+            s = h[:, k - 1] + s @ A - mtv(Ktab[row, k], t)
+    return forward_b(Ktab, row, A, B, d, h.shape)
 
 
 def forward_b(Ktab, row, A, B, d, state_shape):
@@ -63,14 +66,16 @@ def forward_b(Ktab, row, A, B, d, state_shape):
     x = np.zeros((d.shape[0], A.shape[0]))
     for k in range(d.shape[1]):
         Kk = Ktab[k] if row is None else Ktab[row, k]
-        U[:, k] = d[:, k] - (x @ Kk.T if row is None else _mv(Kk, x))
+        U[:, k] = d[:, k] - (x @ Kk.T if row is None else mv(Kk, x))
         x = x @ A.T + U[:, k] @ B.T
         X[:, k] = x
     return U, X
 
 
 def exact_solve_b(fac, A, B, h):
-    """The unconstrained optimum (zero input term) in the closed-loop form the C uses."""
+    """The unconstrained optimum U = −P⁻¹Γᵀc (zero input term, h = −c) of every sample, in the
+    closed-loop form the C uses: backward d_k = LbT_kᵀ s, s ← h_{k−1} + Acl_kᵀ s (half the work of
+    the general backward pass); forward u_k = d_k − K_k x_k, x ← A x + B u."""
     nb, H, nx = h.shape
     d = np.empty((nb, H, B.shape[1]))
     s = h[:, H - 1].copy()
@@ -81,17 +86,39 @@ def exact_solve_b(fac, A, B, h):
     return forward_b(fac.K, None, A, B, d, h.shape)
 
 
-def gamma_times_b(A, B, U):
-    X = np.empty(U.shape[:2] + (A.shape[0],))
-    x = np.zeros((U.shape[0], A.shape[0]))
-    for k in range(U.shape[1]):
-        x = x @ A.T + U[:, k] @ B.T
-        X[:, k] = x
-    return X
+def qp_terms_b(data, x0, ref, aff=None):
+    """The deviation QP of each sample: (free response Φx0 (+ the affine terms), c = W (free − ref),
+    lo_x, hi_x), from x0 (b, nx), ref (b, H, nx) and the offset-free QP's aff (b, H, nx) or None."""
+    p = data.prob
+    W = stage_weights(data)
+    free = np.empty(ref.shape)
+    x = x0
+    for k in range(p.horizon):
+        x = x @ p.A.T
+        if aff is not None:
+            x = x + aff[:, k]
+        free[:, k] = x
+    return free, np.einsum("kij,bkj->bki", W, free - ref), p.x_min - free, p.x_max - free
+
+
+def stage_weights(data):
+    """W_k = 2M (k < H), 2L (k = H), stacked (H, nx, nx)."""
+    return np.array([data.stage2] * (data.prob.horizon - 1) + [data.terminal2])
+
+
+def shift_warm_start_b(x, y_u, y_x):
+    """The next step's warm start, per sample (as the C): primal and dual shifted by one stage,
+    the last primal stage repeated, the last dual stage zero."""
+    x = np.concatenate([x[:, 1:], x[:, -1:]], axis=1)
+    y_u = np.concatenate([y_u[:, 1:], np.zeros_like(y_u[:, :1])], axis=1)
+    y_x = np.concatenate([y_x[:, 1:], np.zeros_like(y_x[:, :1])], axis=1)
+    return x, y_u, y_x
 
 
 def adapt_level_b(level, levels, prim, prim_scale, dual, dual_scale):
-    """OSQP's ρ rule on the ladder, per sample (see codegen.admm.adapt_level)."""
+    """OSQP's ρ rule, ρ_new = ρ·sqrt((prim/prim_scale)/(dual/dual_scale)), on a ladder with a
+    factor 10 between levels, per sample: one level up per factor 100 of the squared ratio (rounded
+    at 10), without sqrt or log (the C does exactly this)."""
     num, den = prim * dual_scale, dual * prim_scale
     out = level.copy()
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -125,7 +152,7 @@ def solve_batch(data, T: Tables, base, c, lo_u, hi_u, lo_x, hi_x, x, y_u, y_x, l
     A, B, H, nu, nx = p.A, p.B, p.horizon, p.nu, p.nx
     nb = c.shape[0]
     lo_u, hi_u = np.broadcast_to(lo_u, (nb, H, nu)), np.broadcast_to(hi_u, (nb, H, nu))
-    W = np.array([data.stage2] * (H - 1) + [data.terminal2])
+    W = stage_weights(data)
     level = np.where(warm, level, s.rho_levels // 2)
     status = np.full(nb, MAX_ITER)
     iterations = np.zeros(nb, dtype=int)
@@ -148,7 +175,9 @@ def solve_batch(data, T: Tables, base, c, lo_u, hi_u, lo_x, hi_x, x, y_u, y_x, l
     q_norm = np.abs(q).reshape(nb, -1).max(axis=1)
     z_u = np.clip(x, lo_u, hi_u)
     z_x = np.clip(Gx, lo_x, hi_x)
+    # the polished answers and multipliers (taken where `polished`)
     pol_U, pol_X = x.copy(), Gx.copy()
+    pol_yu, pol_yx, pol_prim, pol_dual = np.zeros_like(y_u), np.zeros_like(y_x), np.zeros(nb), np.zeros(nb)
     polished = np.zeros(nb, dtype=bool)
 
     def try_polish(sel):
@@ -162,7 +191,6 @@ def solve_batch(data, T: Tables, base, c, lo_u, hi_u, lo_x, hi_x, x, y_u, y_x, l
         pol_prim[good], pol_dual[good] = r.prim[r.ok], r.dual[r.ok]
         polished[good] = True
         run[good] = False
-    pol_yu, pol_yx, pol_prim, pol_dual = np.zeros_like(y_u), np.zeros_like(y_x), np.zeros(nb), np.zeros(nb)
     if s.polish is not None:
         sel = np.flatnonzero(run & warm)
         if sel.size:
@@ -179,7 +207,7 @@ def solve_batch(data, T: Tables, base, c, lo_u, hi_u, lo_x, hi_x, x, y_u, y_x, l
         lo_ui, hi_ui, lo_xi, hi_xi = lo_u[idx], hi_u[idx], lo_x[idx], hi_x[idx]
         g = s.sigma * xi + rho_u * zu - yu
         h = rho_x * zx - yx - ci
-        xt, Gxt = riccati_solve_b(T, row, A, B, g, h)
+        xt, Gxt = riccati_solve_b(T.K, T.Ginv, row, A, B, g, h)
         xi = a * xt + (1 - a) * xi
         Gxi = a * Gxt + (1 - a) * Gxi
         v_u = a * xt + (1 - a) * zu

@@ -34,6 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .lq_batch import gamma_transpose_b
+
 
 @dataclass(frozen=True)
 class PolishSettings:
@@ -79,28 +81,6 @@ class PolishResult:
     y_x: np.ndarray        # multipliers of the state rows
     prim: np.ndarray       # (b,) largest bound violation of the last pass (input N / state units)
     dual: np.ndarray       # (b,) largest stationarity residual on the free inputs
-
-
-def _mv(M, v):
-    """Batched matrix-vector product: M (b, i, j), v (b, j) -> (b, i)."""
-    return np.einsum("bij,bj->bi", M, v)
-
-
-def _mtv(M, v):
-    """Batched M'v: M (b, i, j), v (b, i) -> (b, j)."""
-    return np.einsum("bij,bi->bj", M, v)
-
-
-def gamma_transpose_b(A, B, v):
-    """Γᵀ v for a batch: v (b, H, nx) -> (b, H, nu), by the adjoint recursion."""
-    H = v.shape[1]
-    out = np.empty(v.shape[:2] + (B.shape[1],))
-    lam = v[:, H - 1].copy()
-    for k in range(H - 1, -1, -1):
-        out[:, k] = lam @ B
-        if k > 0:
-            lam = v[:, k - 1] + lam @ A
-    return out
 
 
 def classify(lo_u, hi_u, lo_x, hi_x, z_u, z_x, y_u, y_x):
@@ -175,14 +155,13 @@ def polish(A, B, W, R, c, lo_u, hi_u, lo_x, hi_x, w, z_u, z_x, y_u, y_x, setting
     out = None
     todo = np.arange(nb)
     for _ in range(s.passes):
-        sub = (lambda a: a[todo])
-        U, X = equality_solve(A, B, W, R, sub(c), iu[todo], ix[todo], lam[todo], sub(lo_u), sub(hi_u),
-                              sub(lo_x), sub(hi_x), w, s.rho)
-        cu, cx, lo_ut, hi_ut, lo_xt, hi_xt = iu[todo], ix[todo], sub(lo_u), sub(hi_u), sub(lo_x), sub(hi_x)
+        ct, cu, cx = c[todo], iu[todo], ix[todo]
+        lo_ut, hi_ut, lo_xt, hi_xt = lo_u[todo], hi_u[todo], lo_x[todo], hi_x[todo]
+        U, X = equality_solve(A, B, W, R, ct, cu, cx, lam[todo], lo_ut, hi_ut, lo_xt, hi_xt, w, s.rho)
         act = np.abs(cx) == 1
         b_x = np.where(cx > 0, hi_xt, lo_xt)
         lam_new = np.where(act, lam[todo] + s.rho * (X - b_x), np.where(cx == 2, w, np.where(cx == -2, -w, 0.0)))
-        grad = U @ R.T + gamma_transpose_b(A, B, np.einsum("kij,bkj->bki", W, X) + sub(c) + lam_new)
+        grad = U @ R.T + gamma_transpose_b(A, B, np.einsum("kij,bkj->bki", W, X) + ct + lam_new)
         yu = -grad
         # the scale of the tolerances: not the violated rows' ±w (a large w would loosen them)
         scale = np.maximum.reduce([q_norm[todo], _bmax(np.where(act, lam_new, 0.0)), _bmax(yu), np.ones(todo.size)])

@@ -23,7 +23,7 @@ from .budget import IterationCap, iteration_cap
 from .condense import MpcProblem, condense, problem_from_config
 from .robot import ConfigError, RobotConfig
 from .targets import Target, check_horizon, get_target
-from .tune import ACCURACY_TARGET, choose_rho, choose_soft_weight, tuning_batch_size
+from .tune import choose_rho, choose_soft_weight, tuning_batch_size
 from .estimator import DELAY_SCORE_WINDOW_S
 from .offset_step import offset_arrays, offset_document, offset_for_config, offset_note, settings_from_file
 from .output import check_out_dir, write_files
@@ -133,9 +133,7 @@ def solver_settings(config: RobotConfig, qp, double: bool, polish_allowed: bool 
     soft = choose_soft_weight(qp, full_range=polish is not None)   # first: rho is tuned with the weight the solver ships
     base = replace(base, soft_weight=soft.weight, polish=polish)
     if s.rho == "auto":
-        # with the polish, accuracy no longer depends on rho (a solve is accepted only after its KKT
-        # check): rho is chosen for the fewest iterations to the polish's trigger alone
-        choice = choose_rho(qp, base, accuracy=float("inf") if base.polish is not None else ACCURACY_TARGET)
+        choice = choose_rho(qp, base)   # with the polish, for iterations alone (its check decides accuracy)
         settings = replace(base, rho_input=choice.rho_input, rho_state=choice.rho_state)
         note = choice.note
     else:

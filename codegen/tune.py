@@ -17,7 +17,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .admm import AdmmData, AdmmSettings, build_admm_data, input_rho_scale
-from .admm_batch import solve_batch, tables_of
+from .admm_batch import qp_terms_b, shift_warm_start_b, solve_batch, tables_of
 from .condense import CondensedQP, MpcProblem
 from .polish import polish_settings
 
@@ -103,20 +103,6 @@ class ExactQp:
 TUNING_CAP = 1000          # iterations: a candidate that needs more on a tuning QP cannot win
 
 
-def _problem_vectors(data: AdmmData, x0: np.ndarray, ref: np.ndarray):
-    """(c, lo_x, hi_x) of the deviation QPs of a batch of states x0 (b, nx) and references (b, H, nx)."""
-    p = data.prob
-    H = p.horizon
-    W = np.array([data.stage2] * (H - 1) + [data.terminal2])
-    free = np.empty(ref.shape)
-    x = x0
-    for k in range(H):
-        x = x @ p.A.T
-        free[:, k] = x
-    c = np.einsum("kij,bkj->bki", W, free - ref)
-    return c, p.x_min - free, p.x_max - free
-
-
 def tuning_set(prob: MpcProblem, samples: int, seed: int):
     """The QPs ρ is chosen on: (x0 (b, nx), ref (b, H, nx)) of ``4 × samples`` states of the
     `mpcgen check` distribution (seed ``seed``; solved cold: those whose unconstrained optimum is
@@ -130,14 +116,6 @@ def tuning_set(prob: MpcProblem, samples: int, seed: int):
     stack = lambda insts, f: np.array([f(i) for i in insts])    # noqa: E731
     return ((stack(cold, lambda i: i.x0), stack(cold, lambda i: i.ref)),
             (np.zeros((len(flights), prob.nx)), stack(flights, lambda i: i.ref)))
-
-
-def _shift_b(x, y_u, y_x):
-    """The next step's warm start, per sample (as the C: primal stage repeated, dual zero)."""
-    x = np.concatenate([x[:, 1:], x[:, -1:]], axis=1)
-    y_u = np.concatenate([y_u[:, 1:], np.zeros_like(y_u[:, :1])], axis=1)
-    y_x = np.concatenate([y_x[:, 1:], np.zeros_like(y_x[:, :1])], axis=1)
-    return x, y_u, y_x
 
 
 def run_tuning_set(datas: list[AdmmData], prob: MpcProblem, seqs, cap: int):
@@ -156,7 +134,7 @@ def run_tuning_set(datas: list[AdmmData], prob: MpcProblem, seqs, cap: int):
     base_of = lambda n: np.repeat(np.arange(nc) * levels, n)    # noqa: E731
     # cold QPs
     x0, ref = np.tile(cx0, (nc, 1)), np.tile(cref, (nc, 1, 1))
-    c, lo_x, hi_x = _problem_vectors(data, x0, ref)
+    _, c, lo_x, hi_x = qp_terms_b(data, x0, ref)
     b = x0.shape[0]
     out = solve_batch(data, T, base_of(ncold), c, prob.u_min, prob.u_max, lo_x, hi_x, np.zeros((b, H, nu)),
                       np.zeros((b, H, nu)), np.zeros((b, H, nx)), np.zeros(b, dtype=int), np.zeros(b, dtype=bool))
@@ -174,8 +152,8 @@ def run_tuning_set(datas: list[AdmmData], prob: MpcProblem, seqs, cap: int):
     level, warm = np.zeros(b, dtype=int), np.zeros(b, dtype=bool)
     for step in range(FLIGHT_STEPS):
         if step:
-            X, Yu, Yx = _shift_b(X, Yu, Yx)
-        c, lo_x, hi_x = _problem_vectors(data, x, ref)
+            X, Yu, Yx = shift_warm_start_b(X, Yu, Yx)
+        _, c, lo_x, hi_x = qp_terms_b(data, x, ref)
         out = solve_batch(data, T, base_of(nfl), c, prob.u_min, prob.u_max, lo_x, hi_x, X, Yu, Yx, level, warm)
         X, Yu, Yx, level, warm = out.x, out.y_u, out.y_x, out.level, np.ones(b, dtype=bool)
         U = np.clip(out.x, prob.u_min, prob.u_max)
@@ -293,7 +271,7 @@ def _state_multipliers(qp: CondensedQP, exact: "ExactQp", samples: int, seed: in
     data = build_admm_data(prob, settings)
     x0 = np.array([i.x0 for i in insts])
     ref = np.array([i.ref for i in insts])
-    c, lo_x, hi_x = _problem_vectors(data, x0, ref)
+    _, c, lo_x, hi_x = qp_terms_b(data, x0, ref)
     b, H = len(insts), prob.horizon
     out = solve_batch(data, tables_of([data]), np.zeros(b, dtype=int), c, prob.u_min, prob.u_max, lo_x, hi_x,
                       np.zeros((b, H, prob.nu)), np.zeros((b, H, prob.nu)), np.zeros((b, H, prob.nx)),

@@ -4,8 +4,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from codegen.admm import (AdmmReference, AdmmSettings, SOLVED, adapt_level, build_admm_data, gamma_transpose,
-                          gamma_times, rho_ladder, riccati_solve)
+from codegen.admm import AdmmReference, AdmmSettings, SOLVED, build_admm_data, rho_ladder
+from codegen.admm_batch import adapt_level_b, exact_solve_b, riccati_solve_b
+from codegen.lq_batch import gamma_times_b, gamma_transpose_b
 from codegen.tune import QpInstance, row_rho, sample_instances
 from firmware_sim.sil.loop import OsqpOracle
 
@@ -23,7 +24,9 @@ def test_riccati_solve_equals_dense_K_solve(qp, prob, rng):
     for level, factor in enumerate(rho_ladder(SETTINGS)):
         g = rng.normal(size=(prob.horizon, prob.nu))
         h = rng.normal(size=(prob.horizon, prob.nx)) * 100
-        U, X = riccati_solve(data.admm[level], prob.A, prob.B, g, h)
+        fac = data.admm[level]
+        U, X = (a[0] for a in riccati_solve_b(fac.K[None], fac.Ginv[None], np.zeros(1, dtype=int),
+                                              prob.A, prob.B, g[None], h[None]))
         U_dense = np.linalg.solve(_K(qp, SETTINGS, factor), g.ravel() + qp.Gamma.T @ h.ravel())
         assert np.abs(U.ravel() - U_dense).max() < 1e-9 * np.abs(U_dense).max()
         assert np.abs(X.ravel() - qp.Gamma @ U.ravel()).max() < 1e-12 * max(1.0, np.abs(X).max())
@@ -36,15 +39,15 @@ def test_exact_factor_gives_unconstrained_optimum(qp, prob, rng):
     q, _, _ = qp.vectors(x0, ref)
     # P U = -q  with  q = Gamma' c  <=>  g = 0, h = -c
     c = (qp.Qbar @ (qp.Phi @ x0 - ref.ravel())).reshape(prob.horizon, prob.nx) * 2
-    U, _ = riccati_solve(data.exact, prob.A, prob.B, np.zeros((prob.horizon, prob.nu)), -c)
+    U = exact_solve_b(data.exact, prob.A, prob.B, -c[None])[0][0]
     assert np.allclose(U.ravel(), np.linalg.solve(qp.P, -q), rtol=1e-9, atol=1e-10)
 
 
 def test_gamma_products(qp, prob, rng):
     v = rng.normal(size=(prob.horizon, prob.nx))
     U = rng.normal(size=(prob.horizon, prob.nu))
-    assert np.allclose(gamma_transpose(prob.A, prob.B, v).ravel(), qp.Gamma.T @ v.ravel(), atol=1e-13)
-    assert np.allclose(gamma_times(prob.A, prob.B, U).ravel(), qp.Gamma @ U.ravel(), atol=1e-13)
+    assert np.allclose(gamma_transpose_b(prob.A, prob.B, v[None]).ravel(), qp.Gamma.T @ v.ravel(), atol=1e-13)
+    assert np.allclose(gamma_times_b(prob.A, prob.B, U[None]).ravel(), qp.Gamma @ U.ravel(), atol=1e-13)
 
 
 def test_adapt_level_is_osqp_rule_on_the_ladder(rng):
@@ -59,7 +62,9 @@ def test_adapt_level_is_osqp_rule_on_the_ladder(rng):
         expected = int(np.clip(np.floor(target + 0.5), 0, levels - 1))
         if abs((target + 0.5) - np.round(target + 0.5)) < 1e-9:
             continue  # exactly on a boundary: either side is right
-        assert adapt_level(level, levels, prim, ps, dual, ds) == expected
+        got = adapt_level_b(np.array([level]), levels, np.array([prim]), np.array([ps]), np.array([dual]),
+                            np.array([ds]))
+        assert int(got[0]) == expected
 
 
 def test_reference_admm_matches_osqp(qp, prob):
@@ -92,9 +97,8 @@ def test_batch_equals_the_twin_sample_by_sample(qp, prob):
     the twin of the C is the batch of one.  A batch mixing two candidates, cold check states and a
     state beyond its bounds gives every sample the twin's own status, iteration count, rho level and
     answer (to rounding: the same double arithmetic in another order)."""
-    from codegen.admm_batch import solve_batch, tables_of
+    from codegen.admm_batch import qp_terms_b, solve_batch, tables_of
     from codegen.polish import polish_settings
-    from codegen.tune import _problem_vectors
     base = replace(SETTINGS, eps_abs=1e-3, eps_rel=1e-3, polish=polish_settings(prob, True))
     datas = [build_admm_data(prob, base), build_admm_data(prob, replace(base, rho_input=0.03, rho_state=300.0))]
     beyond = QpInstance(x0=1.5 * prob.x_max, ref=np.zeros((prob.horizon, prob.nx)))
@@ -103,7 +107,7 @@ def test_batch_equals_the_twin_sample_by_sample(qp, prob):
     x0 = np.array([i.x0 for i in insts] * 2)
     ref = np.array([i.ref for i in insts] * 2)
     b = x0.shape[0]
-    c, lo_x, hi_x = _problem_vectors(datas[0], x0, ref)
+    _, c, lo_x, hi_x = qp_terms_b(datas[0], x0, ref)
     base_rows = np.repeat([0, base.rho_levels], len(insts))
     out = solve_batch(datas[0], tables_of(datas), base_rows, c, prob.u_min, prob.u_max, lo_x, hi_x,
                       np.zeros((b, H, nu)), np.zeros((b, H, nu)), np.zeros((b, H, nx)),

@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from codegen.admm import AdmmSettings, RiccatiFactor, build_admm_data, rho_ladder, riccati_solve, riccati_solve_exact
+from codegen.admm import AdmmSettings, RiccatiFactor, build_admm_data, rho_ladder
+from codegen.admm_batch import exact_solve_b, riccati_solve_b
 from codegen.condense import build_problem, condense
 from codegen.render import GenerateOptions, generate, write_solver
 from codegen.tune import row_rho
@@ -108,10 +109,11 @@ def test_data_is_const_and_carries_the_factorisation(generated, qp, prob, rng, t
         assert np.allclose(arrays["rho_x"].reshape(L, nx)[level], row_rho(prob, s, f)[prob.n:prob.n + nx], rtol=1e-15)
         rho = np.concatenate([np.tile(arrays["rho_u"].reshape(L, nu)[level], H), np.tile(arrays["rho_x"].reshape(L, nx)[level], H)])
         K = qp.P + s.sigma * np.eye(prob.n) + qp.C.T @ (rho[:, None] * qp.C)
-        U, _ = riccati_solve(factor("admm", level), A, B, g, h)
+        f_admm = factor("admm", level)
+        U = riccati_solve_b(f_admm.K[None], f_admm.Ginv[None], np.zeros(1, dtype=int), A, B, g[None], h[None])[0][0]
         dense = np.linalg.solve(K, rhs)
         assert np.abs(U.ravel() - dense).max() < 1e-9 * np.abs(dense).max(), level
-    U, _ = riccati_solve_exact(factor("exact"), A, B, h)
+    U = exact_solve_b(factor("exact"), A, B, h[None])[0][0]
     dense = np.linalg.solve(qp.P, qp.Gamma.T @ h.ravel())
     assert np.abs(U.ravel() - dense).max() < 1e-9 * np.abs(dense).max()
 

@@ -105,6 +105,17 @@ static void store_ticks(uint64_t t0, uint64_t t1)
     result.wraps = (uint32_t)((t1 >> 24) - (t0 >> 24));
 }
 
+/* What a measured call leaves in the result: its stack depth, ticks and the solver's info (the
+ * stack and the clock are read right around the call, in the caller). */
+static void store_measurement(uintptr_t sp, uint64_t t0, uint64_t t1, const mpc_info *info)
+{
+    result.stack_bytes = pil_stack_used(sp);
+    store_ticks(t0, t1);
+    result.status = info->status;
+    result.iterations = info->iterations;
+    result.objective = info->objective;
+}
+
 static void run_solve(void)
 {
     mpc_info info;
@@ -117,11 +128,7 @@ static void run_solve(void)
     t0 = pil_ticks();
     (void)mpc_solve(solve_vector.x0, solve_vector.ref, result.u, &info);
     t1 = pil_ticks();
-    result.stack_bytes = pil_stack_used(sp);
-    store_ticks(t0, t1);
-    result.status = info.status;
-    result.iterations = info.iterations;
-    result.objective = info.objective;
+    store_measurement(sp, t0, t1, &info);
 }
 
 #ifdef MPC_ESTIMATOR
@@ -139,11 +146,7 @@ static void run_step(void)
     t0 = pil_ticks();
     (void)mpc_step(solve_vector.x0, solve_vector.ref, result.u, &info);
     t1 = pil_ticks();
-    result.stack_bytes = pil_stack_used(sp);
-    store_ticks(t0, t1);
-    result.status = info.status;
-    result.iterations = info.iterations;
-    result.objective = info.objective;
+    store_measurement(sp, t0, t1, &info);
     step_result.r = result;
     mpc_disturbance(step_result.d);
 }
