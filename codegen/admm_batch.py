@@ -257,9 +257,12 @@ def solve_batch(data, T: Tables, base, c, lo_u, hi_u, lo_x, hi_x, x, y_u, y_x, l
                     level[sub[move]] = adapt_level_b(level[sub[move]], s.rho_levels, pr[need][move], ps[need][move],
                                                      du[move], ds[move])
     if s.polish is not None:
-        sel = np.flatnonzero(run & (iterations == s.max_iter))
+        # at the cap: one last attempt, unless the final iterate was just tried (a failed attempt at
+        # iteration it sets next_polish = it + adapt_interval)
+        tried_last = next_polish == s.max_iter + s.adapt_interval
+        sel = np.flatnonzero(run & (iterations == s.max_iter) & ~tried_last)
         if sel.size:
-            try_polish(sel)                 # at the cap: one last attempt on the final iterate
+            try_polish(sel)
         m3 = polished[:, None, None]
         x, Gx = np.where(m3, pol_U, x), np.where(m3, pol_X, Gx)
         y_u, y_x = np.where(m3, pol_yu, y_u), np.where(m3, pol_yx, y_x)
