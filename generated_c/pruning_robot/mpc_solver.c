@@ -180,6 +180,53 @@ static real half_quadratic(const real *restrict W, const real *restrict v, int n
     return (real)0.5 * acc;
 }
 
+/* In-place LDL' of the leading n x n block of a symmetric matrix G stored with row stride NU
+ * (lower triangle used; D on the diagonal) and the solve of G X = R for the rows of R (n x cols,
+ * row-major).  0 on a pivot that is not positive or not finite: not positive definite in this
+ * precision.  No square root, so no libm.  Used by the polish and the input target's box least
+ * squares. */
+static int ldl_solve(real *restrict G, int n, real *restrict R, int cols)
+{
+    int i, j, m, c;
+    for (j = 0; j < n; ++j) {
+        real dj = G[j * NU + j];
+        for (m = 0; m < j; ++m) {
+            dj -= G[j * NU + m] * G[j * NU + m] * G[m * NU + m];
+        }
+        if (!(dj > (real)0) || !is_finite(dj)) {
+            return 0;
+        }
+        G[j * NU + j] = dj;
+        for (i = j + 1; i < n; ++i) {
+            real v = G[i * NU + j];
+            for (m = 0; m < j; ++m) {
+                v -= G[i * NU + m] * G[j * NU + m] * G[m * NU + m];
+            }
+            G[i * NU + j] = v / dj;
+        }
+    }
+    for (c = 0; c < cols; ++c) {
+        for (i = 0; i < n; ++i) {                /* L y = r */
+            real v = R[i * cols + c];
+            for (m = 0; m < i; ++m) {
+                v -= G[i * NU + m] * R[m * cols + c];
+            }
+            R[i * cols + c] = v;
+        }
+        for (i = 0; i < n; ++i) {
+            R[i * cols + c] /= G[i * NU + i];
+        }
+        for (i = n - 1; i >= 0; --i) {           /* L' x = y */
+            real v = R[i * cols + c];
+            for (m = i + 1; m < n; ++m) {
+                v -= G[m * NU + i] * R[m * cols + c];
+            }
+            R[i * cols + c] = v;
+        }
+    }
+    return 1;
+}
+
 /* ------------------------------------------------------------ structure of the MPC */
 
 static const real *stage_weight(int k)
@@ -633,51 +680,6 @@ static void polish_classify(void)
     }
 }
 
-/* In-place LDL' of the symmetric NU x NU matrix G (lower triangle used; D on the diagonal) and
- * the solve of G X = R for the rows of R (NU x cols, row-major).  0 on a pivot that is not
- * positive or not finite (then the polish fails). */
-static int ldl_solve(real *restrict G, real *restrict R, int cols)
-{
-    int i, j, m, c;
-    for (j = 0; j < NU; ++j) {
-        real dj = G[j * NU + j];
-        for (m = 0; m < j; ++m) {
-            dj -= G[j * NU + m] * G[j * NU + m] * G[m * NU + m];
-        }
-        if (!(dj > (real)0) || !is_finite(dj)) {
-            return 0;
-        }
-        G[j * NU + j] = dj;
-        for (i = j + 1; i < NU; ++i) {
-            real v = G[i * NU + j];
-            for (m = 0; m < j; ++m) {
-                v -= G[i * NU + m] * G[j * NU + m] * G[m * NU + m];
-            }
-            G[i * NU + j] = v / dj;
-        }
-    }
-    for (c = 0; c < cols; ++c) {
-        for (i = 0; i < NU; ++i) {               /* L y = r */
-            real v = R[i * cols + c];
-            for (m = 0; m < i; ++m) {
-                v -= G[i * NU + m] * R[m * cols + c];
-            }
-            R[i * cols + c] = v;
-        }
-        for (i = 0; i < NU; ++i) {
-            R[i * cols + c] /= G[i * NU + i];
-        }
-        for (i = NU - 1; i >= 0; --i) {          /* L' x = y */
-            real v = R[i * cols + c];
-            for (m = i + 1; m < NU; ++m) {
-                v -= G[m * NU + i] * R[m * cols + c];
-            }
-            R[i * cols + c] = v;
-        }
-    }
-    return 1;
-}
-
 /* The equality-constrained LQ problem of the current classes: backward Riccati recursion
  * factorised here (gains into ws.pK, feed-forward into ws.d), forward pass U -> ws.xt,
  * X = Gamma U -> ws.gxt.  0 on a breakdown. */
@@ -747,7 +749,7 @@ static int polish_solve(void)
                 }
             }
         }
-        if (!ldl_solve(T, KD, NX + 1)) {
+        if (!ldl_solve(T, NU, KD, NX + 1)) {
             return 0;
         }
         for (i = 0; i < NU; ++i) {
@@ -1139,8 +1141,11 @@ int mpc_solve_trace(const mpc_float x0[NX], const mpc_float ref[NXH],
                 }
             }
         }
-        if (!polished && iterations == MPC_MAX_ITER) {
-            polished = polish(&pol_prim, &pol_dual);   /* at the cap: one last attempt */
+        /* at the cap: one last attempt, unless the final iterate was just tried (a failed attempt
+         * at iteration it sets next_polish = it + ADAPT_INTERVAL) */
+        if (!polished && iterations == MPC_MAX_ITER
+            && next_polish != MPC_MAX_ITER + MPC_ADAPT_INTERVAL) {
+            polished = polish(&pol_prim, &pol_dual);
         }
         if (polished) {
             adopt_polish();
@@ -1286,8 +1291,7 @@ static void box_least_squares(const real g[NU], real u[NU])
                 idx[nf++] = i;
             }
         }
-        /* free part: H_ff t = -(g_f + H_fx u_x), by an LDL' factorisation (H_ff is positive
-         * definite; no square root, so no libm) */
+        /* free part: H_ff t = -(g_f + H_fx u_x), by an LDL' factorisation (H_ff is positive definite) */
         for (r = 0; r < nf; ++r) {
             real acc = g[idx[r]];
             for (j = 0; j < NU; ++j) {
@@ -1300,37 +1304,11 @@ static void box_least_squares(const real g[NU], real u[NU])
                 M[r * NU + j] = Hm[idx[r] * NU + idx[j]];
             }
         }
-        for (j = 0; j < nf; ++j) {
-            real dj = M[j * NU + j];
-            for (r = 0; r < j; ++r) {
-                dj -= M[j * NU + r] * M[j * NU + r] * M[r * NU + r];
-            }
-            if (!(dj > (real)0)) {
-                return;         /* not positive definite in this precision: keep the feasible u */
-            }
-            M[j * NU + j] = dj;
-            for (i = j + 1; i < nf; ++i) {
-                real acc = M[i * NU + j];
-                for (r = 0; r < j; ++r) {
-                    acc -= M[i * NU + r] * M[j * NU + r] * M[r * NU + r];
-                }
-                M[i * NU + j] = acc / dj;
-            }
+        if (!ldl_solve(M, nf, rhs, 1)) {
+            return;         /* not positive definite in this precision: keep the feasible u */
         }
-        for (i = 0; i < nf; ++i) {          /* L w = rhs */
-            real acc = rhs[i];
-            for (r = 0; r < i; ++r) {
-                acc -= M[i * NU + r] * rhs[r];
-            }
-            rhs[i] = acc;
-        }
-        for (i = nf - 1; i >= 0; --i) {     /* L' t = D^-1 w */
-            real acc = rhs[i] / M[i * NU + i];
-            for (r = i + 1; r < nf; ++r) {
-                acc -= M[r * NU + i] * rhs[r];
-            }
-            rhs[i] = acc;
-            target[idx[i]] = acc;
+        for (r = 0; r < nf; ++r) {
+            target[idx[r]] = rhs[r];
         }
         /* the longest feasible step towards the working set's optimum */
         for (i = 0; i < NU; ++i) {
