@@ -45,6 +45,7 @@ the estimated disturbance.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.linalg
@@ -97,6 +98,11 @@ class OffsetFreeData:
     @property
     def nx(self) -> int:
         return self.A.shape[0]
+
+    @cached_property
+    def target_ls(self) -> "TargetLs":
+        """The input target's box least squares data (:func:`target_ls`)."""
+        return target_ls(self.T, self.torque_weight)
 
     @property
     def nd(self) -> int:
@@ -170,57 +176,90 @@ def switch_margin(nx: int, forget: float) -> float:
     return float(DELAY_SWITCH_SIGMAS * np.sqrt(2.0 * nx * (1.0 - forget) / (1.0 + forget)))
 
 
-def box_least_squares(Hm: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                      max_iter: int = 50) -> np.ndarray:
-    """min ½uᵀHu + gᵀu s.t. lo ≤ u ≤ hi for a small positive definite H: a primal active-set
-    method (exact at termination, at most ``max_iter`` working-set changes; the C runs the same
-    bounded loop).  Always returns a point inside the box."""
-    n = len(g)
+BLS_REG = 1e-9   # the input target's least-norm tie-break, relative to trace(T'WT)/nu
+BLS_TOL = 64 * float(np.finfo(np.float64).eps)   # its multiplier test, relative to the terms' size (float32: 64 FLT_EPSILON)
+
+
+@dataclass(frozen=True)
+class TargetLs:
+    """The input target's box least squares  min ½‖T u − τ‖²_W + ½ε‖u‖²  s.t. lo ≤ u ≤ hi
+    (ε = BLS_REG·trace(TᵀWT)/nu: the closest achievable torque, then the least-norm forces), in the
+    two forms its working sets are solved in.  With a free set F of at least nd inputs, the range
+    form: u_F = T_Fᵀ y with (T_F T_Fᵀ + εW⁻¹) y = r, rows scaled by D = 1/‖T_i‖ (Ts = D T,
+    Wi = ε D W⁻¹ D; nd×nd, conditioned like T's rows, not like TᵀWT + εI, whose ε-pivots float32
+    cannot resolve); with fewer, the nf×nf normal equations of H = TᵀWT + εI."""
+    T: np.ndarray        # nd×nu
+    WT: np.ndarray       # nd×nu   W T
+    H: np.ndarray        # nu×nu   TᵀWT + εI
+    Ts: np.ndarray       # nd×nu   D T
+    D: np.ndarray        # nd
+    Wi: np.ndarray       # nd×nd   ε D W⁻¹ D
+    eps: float
+
+
+def target_ls(T: np.ndarray, W: np.ndarray, reg: float = BLS_REG) -> TargetLs:
+    nu = T.shape[1]
+    Hm = T.T @ W @ T
+    eps = reg * float(np.trace(Hm)) / nu
+    D = 1.0 / np.linalg.norm(T, axis=1)
+    Wi = eps * (D[:, None] * np.linalg.inv(W) * D[None, :])
+    return TargetLs(T=T, WT=W @ T, H=Hm + eps * np.eye(nu), Ts=D[:, None] * T, D=D, Wi=0.5 * (Wi + Wi.T), eps=eps)
+
+
+def box_least_squares(ls: TargetLs, tau: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                      max_iter: int = 50, tol: float = BLS_TOL) -> np.ndarray:
+    """min ½‖T u − τ‖²_W + ½ε‖u‖² s.t. lo ≤ u ≤ hi: a primal active-set method (exact at
+    termination, at most ``max_iter`` working-set changes; the C runs the same bounded loop and
+    the same forms, see :class:`TargetLs`).  Always returns a point inside the box."""
+    nd, n = ls.T.shape
     u = np.clip(np.zeros(n), lo, hi)
-    fixed = np.zeros(n, dtype=bool)           # working set: variables held at a bound
+    fixed = np.zeros(n, dtype=int)            # working set: +1 / -1 held at the upper / lower bound
     for _ in range(max_iter):
-        free = ~fixed
+        F, X = np.flatnonzero(fixed == 0), np.flatnonzero(fixed)
         target = u.copy()
-        if free.any():
-            rhs = -(g[free] + Hm[np.ix_(free, fixed)] @ u[fixed])
-            target[free] = np.linalg.solve(Hm[np.ix_(free, free)], rhs)
+        if len(F):
+            r = tau - ls.T[:, X] @ u[X]
+            if len(F) >= nd:
+                Ts = ls.Ts[:, F]
+                target[F] = Ts.T @ np.linalg.solve(Ts @ Ts.T + ls.Wi, ls.D * r)
+            else:
+                target[F] = np.linalg.solve(ls.H[np.ix_(F, F)], ls.WT[:, F].T @ r)
         step = target - u
         # longest feasible step towards the working set's optimum
-        alpha, block = 1.0, -1
-        for i in np.flatnonzero(free):
+        alpha, block, side = 1.0, -1, 0
+        for i in F:
             if step[i] > 0 and u[i] + step[i] > hi[i]:
-                a = (hi[i] - u[i]) / step[i]
+                a, s = (hi[i] - u[i]) / step[i], 1
             elif step[i] < 0 and u[i] + step[i] < lo[i]:
-                a = (lo[i] - u[i]) / step[i]
+                a, s = (lo[i] - u[i]) / step[i], -1
             else:
                 continue
             if a < alpha:
-                alpha, block = a, i
+                alpha, block, side = a, i, s
         u = np.clip(u + alpha * step, lo, hi)
-        if block >= 0:
-            fixed[block] = True
+        if block >= 0:              # held exactly at the bound it met, on that side
+            fixed[block] = side
+            u[block] = hi[block] if side > 0 else lo[block]
             continue
-        grad = Hm @ u + g
-        # a bound variable may leave when its multiplier has the wrong sign
-        wrong = [(grad[i] if u[i] <= lo[i] else -grad[i]) for i in np.flatnonzero(fixed)]
-        idx = np.flatnonzero(fixed)
-        if not len(idx) or min(wrong) >= -1e-12 * (1.0 + np.abs(grad).max()):
+        grad = ls.WT.T @ (ls.T @ u - tau) + ls.eps * u
+        # a bound variable may leave when its multiplier has the wrong sign beyond the rounding
+        # of its terms (tol: a few machine epsilons of the float type)
+        scale = np.abs(ls.WT).T @ (np.abs(ls.T) @ np.abs(u) + np.abs(tau)) + ls.eps * np.abs(u)
+        wrong = [-fixed[i] * grad[i] for i in X]
+        if not len(X) or min(wrong) >= -tol * scale.max():
             return u
-        fixed[idx[int(np.argmin(wrong))]] = False
+        fixed[X[int(np.argmin(wrong))]] = 0
     return u
 
 
-def input_target(data: OffsetFreeData, tau: np.ndarray, reg: float = 1e-9) -> np.ndarray:
+def input_target(data: OffsetFreeData, tau: np.ndarray) -> np.ndarray:
     """Rotor force deviation for the rotor torque τ: least N-norm exact solution when it lies in
     the box, else the closest achievable torque (in the ``torque_weight`` metric) within the box,
     a tiny N-regularisation making it unique."""
     u = data.min_norm @ tau
     if np.all(u >= data.u_min) and np.all(u <= data.u_max):
         return u
-    Wt = data.torque_weight
-    Hm = data.T.T @ Wt @ data.T
-    Hm = Hm + reg * np.trace(Hm) / len(Hm) * np.eye(len(Hm))
-    return box_least_squares(Hm, -data.T.T @ Wt @ tau, data.u_min, data.u_max)
+    return box_least_squares(data.target_ls, np.asarray(tau, dtype=float), data.u_min, data.u_max)
 
 
 def stage_torques(data: OffsetFreeData, ref_dev: np.ndarray) -> np.ndarray:

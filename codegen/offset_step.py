@@ -14,7 +14,6 @@ from .admm import INVALID_INPUT, AdmmData, AdmmReference, SolveResult
 from .estimator import (DELAY_SCORE_WINDOW_S, Estimator, EstimatorSettings, OffsetFreeData,
                         input_targets, robot_offset_free_data)
 
-BLS_REG = 1e-9          # estimator.input_target's regularisation (the C's bls_H carries it)
 
 
 def settings_from_file(e) -> EstimatorSettings:
@@ -33,14 +32,14 @@ def offset_for_config(config, prob) -> OffsetFreeData | None:
 
 
 def bls_hessian(off: OffsetFreeData) -> np.ndarray:
-    """H of the input target's box least squares, as :func:`codegen.estimator.input_target` forms it."""
-    Hm = off.T.T @ off.torque_weight @ off.T
-    return Hm + BLS_REG * np.trace(Hm) / len(Hm) * np.eye(len(Hm))
+    """H = TᵀWT + εI of the input target's box least squares (:class:`codegen.estimator.TargetLs`)."""
+    return off.target_ls.H
 
 
 def offset_arrays(off: OffsetFreeData, P: str) -> list[dict]:
     """The const arrays ``<prefix>_step`` adds to <prefix>_data.c (layout: y += M'x, see render.py)."""
     nx, nd, nu = off.nx, off.nd, off.B.shape[1]
+    ls = off.target_ls
     spec = [
         ("est_L_T", off.L.T.ravel(), f"{P}_NX * ({P}_NX + {P}_ND)", nx + nd,
          "Kalman gain L' (current form, steady state from the DARE), row-major"),
@@ -48,8 +47,12 @@ def offset_arrays(off: OffsetFreeData, P: str) -> list[dict]:
         ("torque_ls_T", off.torque_ls.T.ravel(), f"{P}_NX * {P}_ND", nd,
          "(Ed'M Ed)^-1 Ed'M, transposed: torque a reference step needs"),
         ("min_norm_T", off.min_norm.T.ravel(), f"{P}_ND * {P}_NU", nu, "least N-norm rotor forces of a torque, transposed"),
-        ("bls_H", bls_hessian(off).ravel(), f"{P}_NU * {P}_NU", nu, "T'(Ed'M Ed)T + reg: box least squares Hessian"),
-        ("bls_WT", (off.torque_weight @ off.T).ravel(), f"{P}_ND * {P}_NU", nu, "(Ed'M Ed) T: box least squares linear term"),
+        ("bls_H", ls.H.ravel(), f"{P}_NU * {P}_NU", nu, "H = T'WT + eps I (W = Ed'M Ed): box least squares, < ND free"),
+        ("bls_WT", ls.WT.ravel(), f"{P}_ND * {P}_NU", nu, "W T: box least squares gradient"),
+        ("bls_T", ls.T.ravel(), f"{P}_ND * {P}_NU", nu, "T: rotor torque map"),
+        ("bls_Ts", ls.Ts.ravel(), f"{P}_ND * {P}_NU", nu, "D T, D = 1/|T_i|: box least squares range form, >= ND free"),
+        ("bls_D", ls.D, f"{P}_ND", None, "D: row scaling of the range form"),
+        ("bls_Wi", ls.Wi.ravel(), f"{P}_ND * {P}_ND", nd, "eps D W^-1 D: range form's regularisation"),
         ("d_limit", off.d_limit, f"{P}_ND", None, "box on the disturbance estimate, N m"),
         ("innov_weight", off.innov_weight.ravel(), f"{P}_NX * {P}_NX", nx,
          "S^-1, S = C P C' + V: innovation covariance (scores the delay hypotheses), row-major"),

@@ -12,7 +12,7 @@ import scipy.sparse as sp
 from scipy.optimize import lsq_linear
 
 from codegen.condense import condense, problem_from_config
-from codegen.estimator import (EstimatorSettings, OffsetFreeTwin, box_least_squares, disturbance_free_response,
+from codegen.estimator import (EstimatorSettings, OffsetFreeTwin, box_least_squares, target_ls, disturbance_free_response,
                                input_target, input_targets, kalman_gain, offset_free_vectors,
                                robot_offset_free_data)
 from codegen.osqp_quiet import quiet_stdout
@@ -57,14 +57,23 @@ def test_kalman_gain_matches_the_riccati_difference_iteration(setup):
 
 
 def test_box_least_squares_matches_lsq_linear():
+    """Both working-set forms (range form with >= nd free inputs, normal equations below) against
+    scipy's BVLS on the stacked least squares [W^½ T; √ε I] u ≈ [W^½ τ; 0], torque rows scaled
+    over four decades as a rotor torque map's are (yaw from rotor drag)."""
     rng = np.random.default_rng(7)
     for _ in range(200):
-        n = 6
-        A = rng.standard_normal((n + 3, n)) * rng.uniform(0.01, 10, n)
-        b = rng.standard_normal(n + 3) * 30
+        n, nd = 6, 3
+        T = rng.standard_normal((nd, n)) * np.array([1.0, 0.3, 1e-2])[:, None] * rng.uniform(0.1, 10)
+        G = rng.standard_normal((nd, nd))
+        W = G @ G.T + 0.1 * np.eye(nd)
+        ls = target_ls(T, W, reg=1e-5)
+        tau = rng.standard_normal(nd) * np.abs(T).sum(axis=1) * 30
         lo, hi = -rng.uniform(0, 40, n), rng.uniform(0, 40, n)
-        ref = lsq_linear(A, b, bounds=(lo, hi), method="bvls", tol=1e-14).x
-        u = box_least_squares(A.T @ A, -A.T @ b, lo, hi)
+        Wh = np.linalg.cholesky(W).T
+        A = np.vstack([Wh @ T, np.sqrt(ls.eps) * np.eye(n)])
+        b = np.concatenate([Wh @ tau, np.zeros(n)])
+        ref = lsq_linear(A, b, bounds=(lo, hi), method="bvls", tol=1e-15).x
+        u = box_least_squares(ls, tau, lo, hi)
         assert np.all(u >= lo) and np.all(u <= hi)
         assert np.abs(u - ref).max() <= 1e-7 * (1 + np.abs(ref).max())
 

@@ -185,6 +185,32 @@ def test_float_step_builds_strict_and_without_libc(config, tmp_path):
     assert info.status == SOLVED and np.all(np.isfinite(u))
 
 
+def test_float32_input_targets_are_the_float64_ones(config, tmp_path):
+    """The float32 step's input targets, beyond the rotors' authority too (the box least squares),
+    are the float64 twin's targets for the same reference and the float32 build's own estimate,
+    to 1e-3 N (a tenth of the command bar; float32's rounding on the range form is ~1e-4 N here).
+    The normal equations of T'WT + eps I met a non-positive pivot in float32 and fell back to the
+    hover target: 0.0759 N off on the M4F from step 28 of tracking."""
+    from codegen.estimator import input_targets  # noqa: PLC0415
+    cfg = _enabled(config)
+    g = generate(cfg, tmp_path / "mpc", GenerateOptions(float_type="float"))
+    off = robot_offset_free_data(cfg, g.data.prob, settings_from_file(cfg.estimator))
+    c = CompiledSolver(g.out_dir)
+    prob = g.data.prob
+    x = prob.x_trim.copy()
+    worst, outside = 0.0, 0
+    for t, d, ref, noise in _flight(prob, off, steps=260):
+        u, _ = c.step(x + noise, ref)
+        _, ut, dc = c.last_qp()
+        expect = input_targets(off, ref - prob.x_trim, np.asarray(dc, dtype=float))
+        tau = off.torque_ls @ np.zeros(prob.nx) - dc
+        outside += bool(np.any(off.min_norm @ tau < off.u_min) or np.any(off.min_norm @ tau > off.u_max))
+        worst = max(worst, float(np.abs(np.asarray(ut).reshape(expect.shape) - expect).max()))
+        x = prob.A @ (x - prob.x_trim) + prob.B @ (u - prob.u_trim) + off.Ed @ d + prob.x_trim
+    assert outside >= 20          # the flight's last 60 steps hold twice the yaw authority
+    assert worst <= 1e-3, worst
+
+
 def test_sil_flies_step_and_its_osqp_check_solves_the_qp_the_c_solved(pair):
     """On the nonlinear plant under the saw: the cross-check is the v-QP with the C's x0, targets and
     d (an oracle on the plain QP would differ by the targets, newtons), and d_hat tracks the torque."""

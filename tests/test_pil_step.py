@@ -13,7 +13,6 @@ Cortex-M4F (QEMU mps2-an386), float32, the default robot with its [estimator].
 - the comparison sees the estimator state: the same measurements with the estimator reset
   before every step give other commands;
 - firmware of a solver without [estimator] refuses step vectors; --mode defaults and refusals;
-- (strict xfail, a known bug) the float32 controller keeps float64's input targets over 40 steps;
 - --mode flight: mpc_step on the board flies the plant, command for command the host float32
   build's SIL flight.
 
@@ -152,20 +151,6 @@ def test_mode_defaults_and_refusals(tuned_config):
         "enable it or use --mode solve"]
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known generator bug, templates/mpc_step.c.j2 box_least_squares: the input target's Hessian "
-    "T'(Ed'M Ed)T is rank 3 of 6 plus a 1e-9 relative regularisation, so its float32 LDL meets a "
-    "pivot <= 0 and the target returns 0 (hover) whenever the least-norm target leaves the rotor "
-    "box: tracking from step 27 on the M4F; float64 is fine. Remove this marker with the fix."))
-def test_float32_controller_keeps_the_float64_input_targets(tuned_config, tmp_path):
-    """Over the first 40 steps of tracking the board's QPs have the host float64's input targets
-    and its commands are the host float64's within the tolerance (off the iteration cap)."""
-    r = run_pil_experiment(tuned_config, "cortex-m4f", 40, build_dir=tmp_path, scenario="tracking")
-    assert r["same_precision"]["identical_commands"]            # the board is its host build regardless
-    assert r["qp_difference"]["input_target_steps_over_tolerance"] == 0
-    assert r["max_abs_diff_off_cap"] <= TOLERANCE_N
-
-
 def test_board_flies_the_plant(tuned_config, tmp_path):
     """--mode flight: mpc_step on the board flies the nonlinear plant through the saw's onset; the
     flight is the host float32 build's SIL flight command for command and estimate for estimate
@@ -180,6 +165,5 @@ def test_board_flies_the_plant(tuned_config, tmp_path):
     assert not f["board"]["diverged"] and f["board"]["input_bound_violation"] == 0
     assert f["iterations"]["max"] > 0 and f["instructions"]["median"] > 0
     assert 0.9 * r["stack_bytes"] <= r["stack_measured_bytes"] <= r["stack_bytes"] <= 1024
-    # (the RMS beside the host float64 flight's is reported, not checked here: the float32 input
-    # target bug of the xfail above costs yaw, measured 0.193 deg against 0.049 deg over these steps)
+    # (the RMS beside the host float64 flight's is reported, not checked here)
     assert "mpc_step flying the plant" in summary(r)
