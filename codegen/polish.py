@@ -47,27 +47,33 @@ class PolishSettings:
 
 
 POLISH_PASSES = 8           # checked exact solves per attempt (AL refinements and class corrections)
-POLISH_RHO_FACTOR = 100.0   # ρ_p of the active state rows over the largest stage-weight entry
-POLISH_TOL = {True: 1e-9, False: 1e-5}      # bound mismatch accepted, × the row's bound range
-POLISH_TOL_Y = {True: 1e-9, False: 1e-4}    # multiplier sign / stationarity, × the problem's scale
+# ρ_p of the active state rows over the largest stage-weight entry, per float type (double: True).
+# An active row's multiplier estimate λ + ρ_p (x − b) carries ρ_p times the rounding of x: in
+# float32 (x to ~6e-8 of its size) a ρ_p far above the weights makes that noise the stationarity
+# residual (measured, default robot: 0.7 at 100 w, 4e-4 at 0.1 w, 5e-5 at 0.01 w), so float32 takes
+# ρ_p well below the weights and starts from the ADMM iterate's multipliers, which the passes refine
+# (measured over 200 check samples: 0.01 w leaves answers 3e-3 N off and 1-10 % at the cap on
+# rounding, 3e-4 w 2e-4 N and 0-1.5 %; lower does not change either).
+POLISH_RHO_FACTOR = {True: 100.0, False: 3e-4}
+_FLT_EPS = float(np.finfo(np.float32).eps)
+# bound mismatch accepted, × the row's bound range: double 1e-9; float32 2.5 FLT_EPSILON (an active
+# state row's mismatch moves the inputs by about its size over |B|: 1e-6 of the range let 3e-2 N through)
+POLISH_TOL = {True: 1e-9, False: 2.5 * _FLT_EPS}
+# multiplier sign / stationarity, × the problem's scale: double 1e-9; float32 25 FLT_EPSILON, the
+# rounding of the adjoint recursion's terms with margin (measured: 1e-6 caps 5 % of the check samples
+# on rounding, 1e-5 accepts a wrong active set 8e-3 N off)
+POLISH_TOL_Y = {True: 1e-9, False: 25.0 * _FLT_EPS}
 
 
-def polish_settings(prob, double: bool) -> PolishSettings | None:
-    """The polish's constants from the problem: ρ_p a factor POLISH_RHO_FACTOR above the largest
-    stage-weight entry (each augmented-Lagrangian pass then shrinks an active state row's mismatch
-    by about that factor, while the Riccati recursion stays well inside the float type's range),
-    the bound tolerances a fixed fraction of the widest input range (N) and of the narrowest
-    state range (state units), at what the float type resolves.
-
-    None for a float32 solver: the KKT check needs the equality solve's stationarity to a few
-    digits, and float32 does not resolve the LQ problem's conditioning (terminal weight over input
-    weight, ~1e8 on the pruning robot): measured, its classes cycle and 10 % of the check samples
-    reach the cap.  A float32 solver stops on eq (33), as before (README, "float32")."""
-    if not double:
-        return None
+def polish_settings(prob, double: bool) -> PolishSettings:
+    """The polish's constants from the problem and the float type: ρ_p a factor
+    POLISH_RHO_FACTOR of the largest stage-weight entry (each augmented-Lagrangian pass shrinks an
+    active state row's mismatch by about ρ_p over the row's stiffness, while the multiplier estimate
+    stays above the float type's rounding), the bound tolerances a fraction of the widest input
+    range (N) and of the narrowest state range (state units) at what the float type resolves."""
     w = max(float(np.abs(2.0 * prob.Q).max()), float(np.abs(2.0 * prob.QN).max()))
     tol = POLISH_TOL[double]
-    return PolishSettings(passes=POLISH_PASSES, rho=POLISH_RHO_FACTOR * w,
+    return PolishSettings(passes=POLISH_PASSES, rho=POLISH_RHO_FACTOR[double] * w,
                           tol_u=tol * float(np.max(prob.u_max - prob.u_min)),
                           tol_x=tol * float(np.min(prob.x_max - prob.x_min)), tol_y=POLISH_TOL_Y[double])
 

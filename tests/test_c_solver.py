@@ -80,12 +80,13 @@ def test_double_c_matches_osqp(solver, prob, qp):
 
 
 def test_float32_c_matches_osqp(solver_float, prob, qp):
-    """float32 certifies eq (33) only at eps_abs 1e-5 / eps_rel 1e-6: on the hard check QPs the
-    weakly acting booster inputs then carry up to ~2e-2 N of error (README, float32)."""
+    """float32 polishes with its own rho_p and tolerances (codegen/polish.py): on the hard check
+    QPs every answer within 5e-3 N, half the 1e-2 N bar (eq (33) alone at eps 1e-5 / 1e-6 let the
+    weakly acting booster inputs carry ~2e-2 N; README, float32)."""
     assert not solver_float.double
     worst, statuses = _worst_against_osqp(solver_float, prob, qp, 25)
     assert statuses == {"solved"}
-    assert worst < 3e-2
+    assert worst < 5e-3
 
 
 def test_float32_c_in_closed_loop_matches_osqp(solver_float, prob, config):

@@ -84,7 +84,7 @@ def test_target_commands_match_host(cross, samples, on_target, tuned_config, tmp
     host64 = replay_on_host(solver, samples)
     result = compare(on_target, host64, 1e-2)
     # off the cap float32 and float64 agree; at the board's cap a float32 solve stops on its
-    # iterate (no polish in float32) while the float64 one may have passed its check there
+    # iterate (a board has no polish) while the host float64 one may have passed its check there
     off_cap = on_target.record.status != MAX_ITER
     assert off_cap.sum() >= len(off_cap) // 2, result
     assert np.abs(on_target.record.u - host64.u)[off_cap].max() <= 1e-2, result

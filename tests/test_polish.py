@@ -123,7 +123,28 @@ def test_warm_polish_solves_repeated_active_sets_without_iterating(solver):
     assert second.iterations < first.iterations
 
 
-def test_float32_keeps_eq33(plain):
-    """float32 cannot resolve the KKT check (README): its solver has no polish."""
-    from codegen.condense import problem_from_config
-    assert polish_settings(problem_from_config(plain), double=False) is None
+def test_float32_solved_answers_within_the_bar(plain, tmp_path):
+    """The float32 solver polishes too, with ρ_p and tolerances at what float32 resolves: every
+    `solved` answer is the hard QP's optimum within 5e-3 N (half the 1e-2 N bar; measured 3.4e-3 N
+    over 200 samples, where eq (33) alone let 4.8e-2 N through), on samples with active state rows
+    (the augmented-Lagrangian path) and without."""
+    from codegen.render import GenerateOptions
+    g = generate(plain, tmp_path / "mpc", GenerateOptions(float_type="float"))
+    c = CompiledSolver(g.out_dir)
+    prob = g.data.prob
+    qp = condense(prob)
+    assert g.data.settings.polish is not None
+    assert g.data.settings.polish.rho < np.abs(2.0 * prob.QN).max()       # at the weights' scale
+    solved, state_active = 0, 0
+    for inst in sample_instances(prob, 40, 33):
+        c.reset()
+        _, info = c.solve(inst.x0 + prob.x_trim, inst.ref + prob.x_trim)
+        exact = _osqp_exact(qp, *qp.vectors(inst.x0, inst.ref))
+        assert exact is not None
+        if info.status_name != "solved":
+            continue
+        U = c.input_sequence().ravel() - np.tile(prob.u_trim, prob.horizon)
+        assert np.abs(U - exact[0]).max() <= 5e-3
+        solved += 1
+        state_active += bool(np.abs(exact[1][prob.n:]).max() > 1e-6)
+    assert solved >= 38 and state_active >= 2
