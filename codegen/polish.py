@@ -93,8 +93,8 @@ def classify(lo_u, hi_u, lo_x, hi_x, z_u, z_x, y_u, y_x):
 
 
 def equality_solve(A, B, W, R, c, iu, ix, lam, lo_u, hi_u, lo_x, hi_x, w, rho):
-    """The LQ problems with the classes as equalities, Riccati factorised for each active set.
-    Returns (U, X)."""
+    """The LQ problems with the classes as equalities, Riccati factorised for each active set
+    (the standard form over each stage's free inputs, as the C's polish_solve).  Returns (U, X)."""
     nb, H, nu = iu.shape
     nx = A.shape[0]
     act = np.abs(ix) == 1
@@ -106,7 +106,7 @@ def equality_solve(A, B, W, R, c, iu, ix, lam, lo_u, hi_u, lo_x, hi_x, w, rho):
     K = np.empty((nb, H, nu, nx))
     d = np.empty((nb, H, nu))
     eye_u, eye_x = np.eye(nu), np.eye(nx)
-    BT, AT, RT = B.T, A.T, R.T
+    BT, AT = B.T, A.T
     S = W[H - 1] + Wd[:, H - 1, :, None] * eye_x
     s = ct[:, H - 1].copy()
     for k in range(H - 1, -1, -1):
@@ -123,12 +123,14 @@ def equality_solve(A, B, W, R, c, iu, ix, lam, lo_u, hi_u, lo_x, hi_x, w, rho):
         Kk, dk = sol[:, :, :nx], sol[:, :, nx]
         K[:, k], d[:, k] = Kk, dk
         if k > 0:
-            Acl = A - B @ Kk
-            AclT = np.swapaxes(Acl, 1, 2)
+            # the standard form: for the optimal gains the Joseph form's K'RK + Acl'S Acl is
+            # A'SA - M'K (M = (B'SA)_F, a fixed row's gain is 0) and its linear term
+            # A'(s + SBd) - K'(G d + g) with (G d + g)_F = 0; S exactly symmetric (lower mirrored)
             t = (SB @ dk[:, :, None])[:, :, 0] + s
-            s = ct[:, k - 1] - (np.swapaxes(Kk, 1, 2) @ (dk @ RT)[:, :, None])[:, :, 0] + (AclT @ t[:, :, None])[:, :, 0]
-            S = W[k - 1] + Wd[:, k - 1, :, None] * eye_x + np.swapaxes(Kk, 1, 2) @ (R @ Kk) + AclT @ (S @ Acl)
-            S = 0.5 * (S + np.swapaxes(S, 1, 2))
+            s = ct[:, k - 1] + t @ A
+            M = rhs[:, :, :nx]
+            S = W[k - 1] + Wd[:, k - 1, :, None] * eye_x + (AT @ S @ A) - np.swapaxes(M, 1, 2) @ Kk
+            S = np.tril(S) + np.swapaxes(np.tril(S, -1), 1, 2)
     U = np.empty((nb, H, nu))
     X = np.empty((nb, H, nx))
     x = np.zeros((nb, nx))

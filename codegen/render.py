@@ -269,6 +269,19 @@ def _check_fit(prob: MpcProblem, target: Target, double: bool, levels: int, sour
                           f"{GENERATOR_MEMORY_LIMIT / 2**30:g} GiB; use a shorter horizon")
 
 
+def nonzero_pattern(M: np.ndarray) -> list[list[tuple[int, bool]]]:
+    """Per column j of M: the rows m with M[m, j] != 0, each with whether the entry is exactly 1
+    (the polish's products are unrolled over these at render time, templates/mpc_polish.c.j2)."""
+    M = np.asarray(M, dtype=float)
+    return [[(int(m), bool(M[m, j] == 1.0)) for m in np.flatnonzero(M[:, j])] for j in range(M.shape[1])]
+
+
+def model_pattern(prob: MpcProblem, data: AdmmData) -> dict:
+    """The nonzero patterns of A, A', B, B' and 2N, by column (the data arrays of the same names)."""
+    return dict(A_col=nonzero_pattern(prob.A), AT_col=nonzero_pattern(prob.A.T), B_col=nonzero_pattern(prob.B),
+                BT_col=nonzero_pattern(prob.B.T), R_col=nonzero_pattern(data.input2))
+
+
 def render_context(source_name: str, prob: MpcProblem, data: AdmmData, target: Target, double: bool,
                    prefix: str, rho_note: tuple[str, ...], cap_note: tuple[str, ...] = (), offset=None,
                    offset_note: tuple[str, ...] = ()) -> dict:
@@ -288,6 +301,7 @@ def render_context(source_name: str, prob: MpcProblem, data: AdmmData, target: T
         u_hi="ws.hi_u[k * NU + i]" if est else f"{prefix}_u_max[i]",
         u_shift=" + ws.ut[k * NU + i]" if est else "",
         pol=data.settings.polish is not None,
+        sp=model_pattern(prob, data),
     )
 
 
