@@ -180,11 +180,12 @@ def solve_batch(data, T: Tables, base, c, lo_u, hi_u, lo_x, hi_x, x, y_u, y_x, l
     pol_yu, pol_yx, pol_prim, pol_dual = np.zeros_like(y_u), np.zeros_like(y_x), np.zeros(nb), np.zeros(nb)
     polished = np.zeros(nb, dtype=bool)
 
-    def try_polish(sel):
-        """Polish the samples ``sel`` (indices); the successful ones stop."""
+    def try_polish(sel, warm=False):
+        """Polish the samples ``sel`` (indices); the successful ones stop.  ``warm``: from the
+        shifted warm start, before any iteration."""
         attempts[sel] += 1
         r = polish(A, B, W, data.input2, c[sel], lo_u[sel], hi_u[sel], lo_x[sel], hi_x[sel], s.soft_weight,
-                   z_u[sel], z_x[sel], y_u[sel], y_x[sel], s.polish, q_norm[sel])
+                   z_u[sel], z_x[sel], y_u[sel], y_x[sel], s.polish, q_norm[sel], warm=warm)
         good = sel[r.ok]
         pol_U[good], pol_X[good] = r.U[r.ok], r.X[r.ok]
         pol_yu[good], pol_yx[good] = r.y_u[r.ok], r.y_x[r.ok]
@@ -194,7 +195,7 @@ def solve_batch(data, T: Tables, base, c, lo_u, hi_u, lo_x, hi_x, x, y_u, y_x, l
     if s.polish is not None:
         sel = np.flatnonzero(run & warm)
         if sel.size:
-            try_polish(sel)                 # the warm start's active set, before any iteration
+            try_polish(sel, warm=True)      # the warm start's active set, before any iteration
     next_polish = np.zeros(nb, dtype=int)
     a = s.alpha
     for it in range(1, s.max_iter + 1):

@@ -146,12 +146,16 @@ def _bmax(a):
 
 
 def polish(A, B, W, R, c, lo_u, hi_u, lo_x, hi_x, w, z_u, z_x, y_u, y_x, settings: PolishSettings,
-           q_norm) -> PolishResult:
+           q_norm, warm: bool = False) -> PolishResult:
     """Classify from the iterates, then up to ``settings.passes`` checked equality solves; a QP
-    whose check passed keeps that pass's answer (later passes do not touch it)."""
+    whose check passed keeps that pass's answer (later passes do not touch it).  ``warm``: the
+    iterates are the shifted warm start, whose last dual stage is zero (no information; its primal
+    repeats the stage before): the last stage's inputs take the classes of the stage before."""
     s = settings
     nb = c.shape[0]
     iu, ix = classify(lo_u, hi_u, lo_x, hi_x, z_u, z_x, y_u, y_x)
+    if warm and iu.shape[1] > 1:
+        iu[:, -1] = iu[:, -2]
     lam = np.where(np.abs(ix) == 1, y_x, 0.0)
     q_norm = np.broadcast_to(np.asarray(q_norm, dtype=float), (nb,))
     out = None
