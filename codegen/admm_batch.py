@@ -17,7 +17,7 @@ from typing import Callable
 import numpy as np
 
 from .lq_batch import gamma_times_b, gamma_transpose_b, mtv, mv
-from .polish import polish
+from .polish import free_tail, polish
 
 SOLVED, MAX_ITER = 0, 1
 
@@ -179,13 +179,14 @@ def solve_batch(data, T: Tables, base, c, lo_u, hi_u, lo_x, hi_x, x, y_u, y_x, l
     pol_U, pol_X = x.copy(), Gx.copy()
     pol_yu, pol_yx, pol_prim, pol_dual = np.zeros_like(y_u), np.zeros_like(y_x), np.zeros(nb), np.zeros(nb)
     polished = np.zeros(nb, dtype=bool)
+    tail = free_tail(data) if s.polish is not None else None
 
     def try_polish(sel, warm=False):
         """Polish the samples ``sel`` (indices); the successful ones stop.  ``warm``: from the
         shifted warm start, before any iteration."""
         attempts[sel] += 1
         r = polish(A, B, W, data.input2, c[sel], lo_u[sel], hi_u[sel], lo_x[sel], hi_x[sel], s.soft_weight,
-                   z_u[sel], z_x[sel], y_u[sel], y_x[sel], s.polish, q_norm[sel], warm=warm)
+                   z_u[sel], z_x[sel], y_u[sel], y_x[sel], s.polish, q_norm[sel], warm=warm, tail=tail)
         good = sel[r.ok]
         pol_U[good], pol_X[good] = r.U[r.ok], r.X[r.ok]
         pol_yu[good], pol_yx[good] = r.y_u[r.ok], r.y_x[r.ok]

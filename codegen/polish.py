@@ -72,6 +72,41 @@ def polish_settings(prob, double: bool) -> PolishSettings | None:
                           tol_x=tol * float(np.min(prob.x_max - prob.x_min)), tol_y=POLISH_TOL_Y[double])
 
 
+@dataclass(frozen=True)
+class FreeTail:
+    """The exact unconstrained factor (codegen.admm.RiccatiFactor of P alone) where the polish's
+    LQ problem is the unconstrained one: from a stage on to the horizon's end every input free and
+    no state row active.  There the gains are the data's K, d_k = −LbT_kᵀ s and s ← c̃ + Acl_kᵀ s,
+    and the stage below starts from S = W̃ + V[k]: the C and the twin skip the online
+    factorisation of those stages."""
+    K: np.ndarray          # (H, nu, nx)
+    LbT: np.ndarray        # (H, nx, nu): B G_k⁻¹
+    Acl: np.ndarray        # (H, nx, nx): A − B K_k
+    V: np.ndarray          # (H, nx, nx): A'S_{k+1}Acl_{k+1}, X_k's cost-to-go from the stages above (0 at H−1)
+
+
+def free_tail(data) -> FreeTail:
+    """The FreeTail of an AdmmData (its exact factor and weights)."""
+    ex, A = data.exact, data.prob.A
+    H, nx = ex.K.shape[0], A.shape[0]
+    V = np.zeros((H, nx, nx))
+    S = data.terminal2
+    for k in range(H - 1, 0, -1):
+        Vk = A.T @ S @ ex.Acl[k]
+        V[k - 1] = 0.5 * (Vk + Vk.T)
+        S = data.stage2 + V[k - 1]
+    return FreeTail(K=ex.K, LbT=ex.LbT, Acl=ex.Acl, V=V)
+
+
+def polish_arrays(data, P: str) -> list[dict]:
+    """The const array the polish adds to <prefix>_data.c (none without a polish)."""
+    if data.settings.polish is None:
+        return []
+    return [dict(name="V_tail", values=free_tail(data).V.ravel(), size_expr=f"{P}_H * {P}_NX * {P}_NX",
+                 row=data.prob.nx, doc="polish free tail: A'S_{k+1}Acl_{k+1} of the exact factor per stage "
+                                       "(X_k's unconstrained cost-to-go from the stages above; 0 at k = H-1)")]
+
+
 @dataclass
 class PolishResult:
     ok: np.ndarray         # (b,) bool
@@ -92,9 +127,10 @@ def classify(lo_u, hi_u, lo_x, hi_x, z_u, z_x, y_u, y_x):
     return iu.astype(np.int8), ix.astype(np.int8)
 
 
-def equality_solve(A, B, W, R, c, iu, ix, lam, lo_u, hi_u, lo_x, hi_x, w, rho):
+def equality_solve(A, B, W, R, c, iu, ix, lam, lo_u, hi_u, lo_x, hi_x, w, rho, tail: FreeTail | None = None):
     """The LQ problems with the classes as equalities, Riccati factorised for each active set
-    (the standard form over each stage's free inputs, as the C's polish_solve).  Returns (U, X)."""
+    (the standard form over each stage's free inputs, as the C's polish_solve; with ``tail`` the
+    free tail's stages from the exact factor, as the C).  Returns (U, X)."""
     nb, H, nu = iu.shape
     nx = A.shape[0]
     act = np.abs(ix) == 1
@@ -107,6 +143,8 @@ def equality_solve(A, B, W, R, c, iu, ix, lam, lo_u, hi_u, lo_x, hi_x, w, rho):
     d = np.empty((nb, H, nu))
     eye_u, eye_x = np.eye(nu), np.eye(nx)
     BT, AT = B.T, A.T
+    busy = (iu != 0).any(axis=2) | act.any(axis=2)
+    in_tail = (np.cumsum(busy[:, ::-1], axis=1)[:, ::-1] == 0) if tail is not None else np.zeros((nb, H), dtype=bool)
     S = W[H - 1] + Wd[:, H - 1, :, None] * eye_x
     s = ct[:, H - 1].copy()
     for k in range(H - 1, -1, -1):
@@ -121,16 +159,24 @@ def equality_solve(A, B, W, R, c, iu, ix, lam, lo_u, hi_u, lo_x, hi_x, w, rho):
         rhs[:, :, nx] = np.where(free, -(s @ B + (G @ b[:, :, None])[:, :, 0]), b)
         sol = np.linalg.solve(Gm, rhs)
         Kk, dk = sol[:, :, :nx], sol[:, :, nx]
+        tk = in_tail[:, k]
+        if tk.any():
+            Kk = np.where(tk[:, None, None], tail.K[k], Kk)
+            dk = np.where(tk[:, None], -(s @ tail.LbT[k]), dk)
         K[:, k], d[:, k] = Kk, dk
         if k > 0:
             # the standard form: for the optimal gains the Joseph form's K'RK + Acl'S Acl is
             # A'SA - M'K (M = (B'SA)_F, a fixed row's gain is 0) and its linear term
             # A'(s + SBd) - K'(G d + g) with (G d + g)_F = 0; S exactly symmetric (lower mirrored)
             t = (SB @ dk[:, :, None])[:, :, 0] + s
+            s_prev = s
             s = ct[:, k - 1] + t @ A
             M = rhs[:, :, :nx]
             S = W[k - 1] + Wd[:, k - 1, :, None] * eye_x + (AT @ S @ A) - np.swapaxes(M, 1, 2) @ Kk
             S = np.tril(S) + np.swapaxes(np.tril(S, -1), 1, 2)
+            if tk.any():
+                s = np.where(tk[:, None], ct[:, k - 1] + s_prev @ tail.Acl[k], s)
+                S = np.where(tk[:, None, None], W[k - 1] + Wd[:, k - 1, :, None] * eye_x + tail.V[k - 1], S)
     U = np.empty((nb, H, nu))
     X = np.empty((nb, H, nx))
     x = np.zeros((nb, nx))
@@ -146,11 +192,12 @@ def _bmax(a):
 
 
 def polish(A, B, W, R, c, lo_u, hi_u, lo_x, hi_x, w, z_u, z_x, y_u, y_x, settings: PolishSettings,
-           q_norm, warm: bool = False) -> PolishResult:
+           q_norm, warm: bool = False, tail: FreeTail | None = None) -> PolishResult:
     """Classify from the iterates, then up to ``settings.passes`` checked equality solves; a QP
     whose check passed keeps that pass's answer (later passes do not touch it).  ``warm``: the
     iterates are the shifted warm start, whose last dual stage is zero (no information; its primal
-    repeats the stage before): the last stage's inputs take the classes of the stage before."""
+    repeats the stage before): the last stage's inputs take the classes of the stage before.
+    ``tail``: the free tail from the exact factor, as the C (None: every stage factorised)."""
     s = settings
     nb = c.shape[0]
     iu, ix = classify(lo_u, hi_u, lo_x, hi_x, z_u, z_x, y_u, y_x)
@@ -163,7 +210,7 @@ def polish(A, B, W, R, c, lo_u, hi_u, lo_x, hi_x, w, z_u, z_x, y_u, y_x, setting
     for _ in range(s.passes):
         ct, cu, cx = c[todo], iu[todo], ix[todo]
         lo_ut, hi_ut, lo_xt, hi_xt = lo_u[todo], hi_u[todo], lo_x[todo], hi_x[todo]
-        U, X = equality_solve(A, B, W, R, ct, cu, cx, lam[todo], lo_ut, hi_ut, lo_xt, hi_xt, w, s.rho)
+        U, X = equality_solve(A, B, W, R, ct, cu, cx, lam[todo], lo_ut, hi_ut, lo_xt, hi_xt, w, s.rho, tail)
         act = np.abs(cx) == 1
         b_x = np.where(cx > 0, hi_xt, lo_xt)
         lam_new = np.where(act, lam[todo] + s.rho * (X - b_x), np.where(cx == 2, w, np.where(cx == -2, -w, 0.0)))

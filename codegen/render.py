@@ -18,7 +18,7 @@ import numpy as np
 
 from . import __version__, progress
 from .admm import AdmmData, AdmmSettings, build_admm_data
-from .polish import polish_settings
+from .polish import polish_arrays, polish_settings
 from .budget import IterationCap, iteration_cap
 from .condense import MpcProblem, condense, problem_from_config
 from .robot import ConfigError, RobotConfig
@@ -286,7 +286,7 @@ def render_context(source_name: str, prob: MpcProblem, data: AdmmData, target: T
                    prefix: str, rho_note: tuple[str, ...], cap_note: tuple[str, ...] = (), offset=None,
                    offset_note: tuple[str, ...] = ()) -> dict:
     P = prefix.upper()
-    arrays = data_arrays(data, P) + ([] if offset is None else offset_arrays(offset, P))
+    arrays = data_arrays(data, P) + polish_arrays(data, P) + ([] if offset is None else offset_arrays(offset, P))
     est = offset is not None     # <prefix>_step: the QP in v = u - u_target, per-stage input bounds
     for a in arrays:
         a["rows"] = _rows(a["values"], a["row"], double)
