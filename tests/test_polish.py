@@ -127,3 +127,148 @@ def test_float32_keeps_eq33(plain):
     """float32 cannot resolve the KKT check (README): its solver has no polish."""
     from codegen.condense import problem_from_config
     assert polish_settings(problem_from_config(plain), double=False) is None
+
+
+def _random_classes(prob, nb, rng):
+    """Random input classes (some stages with a free tail to the horizon's end) and state-row
+    classes (a few active / violated rows), with multipliers and shifted state bounds."""
+    H, nu, nx = prob.horizon, prob.nu, prob.nx
+    iu = rng.choice(np.array([-1, 0, 0, 0, 1], dtype=np.int8), size=(nb, H, nu))
+    ix = rng.choice(np.array([-2, -1, 0, 0, 0, 0, 0, 0, 0, 0, 1, 2], dtype=np.int8), size=(nb, H, nx))
+    for b in range(0, nb, 2):              # every other sample: free from a random stage on
+        m = int(rng.integers(1, H - 1))
+        iu[b, m:] = 0
+        ix[b, m:] = np.where(np.abs(ix[b, m:]) == 1, 0, ix[b, m:])
+    lam = rng.normal(size=(nb, H, nx)) * 10.0
+    c = rng.normal(size=(nb, H, nx)) * 1e3
+    lo_x = prob.x_min + 0.01 * rng.normal(size=(nb, H, nx))
+    hi_x = prob.x_max + 0.01 * rng.normal(size=(nb, H, nx))
+    lo_u, hi_u = np.broadcast_to(prob.u_min, (nb, H, nu)), np.broadcast_to(prob.u_max, (nb, H, nu))
+    return iu, ix, lam, c, lo_u, hi_u, lo_x, hi_x
+
+
+def _kkt_oracle(prob, W, R, ct, Wd, iu_b, lo_u, hi_u):
+    """The equality-constrained LQ problem of one sample solved densely in long double: minimise
+    1/2 U'RU + 1/2 X'(W + diag Wd)X + ct'X, X = Gamma U, the fixed inputs at their bounds, by
+    Gaussian elimination with partial pivoting on the free block.  (U, cond(H_FF))."""
+    L = np.longdouble
+    H, nu, nx = prob.horizon, prob.nu, prob.nx
+    A, B = prob.A.astype(L), prob.B.astype(L)
+    G = np.zeros((H * nx, H * nu), dtype=L)
+    for k in range(H):
+        M = B.copy()
+        for j in range(k, -1, -1):
+            G[k * nx:(k + 1) * nx, j * nu:(j + 1) * nu] = M
+            M = A @ M
+    Wb = np.zeros((H * nx, H * nx), dtype=L)
+    for k in range(H):
+        Wb[k * nx:(k + 1) * nx, k * nx:(k + 1) * nx] = W[k].astype(L) + np.diag(Wd[k]).astype(L)
+    Hm = np.kron(np.eye(H), R).astype(L) + G.T @ Wb @ G
+    g = G.T @ ct.ravel().astype(L)
+    cls = iu_b.ravel()
+    fixed = cls != 0
+    b = np.where(cls > 0, hi_u.ravel(), np.where(cls < 0, lo_u.ravel(), 0.0)).astype(L)
+    F = ~fixed
+    Hff = Hm[np.ix_(F, F)]
+    n = Hff.shape[0]
+    aug = np.concatenate([Hff, (-(g[F] + Hm[np.ix_(F, fixed)] @ b[fixed]))[:, None]], axis=1)
+    for i in range(n):
+        piv = i + int(np.argmax(np.abs(aug[i:, i])))
+        aug[[i, piv]] = aug[[piv, i]]
+        aug[i + 1:] -= np.outer(aug[i + 1:, i] / aug[i, i], aug[i])
+    x = np.zeros(n, dtype=L)
+    for i in range(n - 1, -1, -1):
+        x[i] = (aug[i, n] - aug[i, i + 1:n] @ x[i + 1:]) / aug[i, i]
+    U = b.copy()
+    U[F] = x
+    return U.astype(float).reshape(H, nu), float(np.linalg.cond(Hff.astype(float)))
+
+
+@pytest.mark.parametrize("with_tail", [False, True])
+def test_equality_solve_is_the_constrained_lq_optimum(solver, with_tail):
+    """The polish's online Riccati factorisation (standard form over each stage's free inputs;
+    with the free tail, those stages from the exact factor, as the C) against the same
+    equality-constrained problem solved densely in long double, on random classes: forward error
+    within cond(H_FF) * eps * |U| (what a backward-stable solve promises; measured 20-80x below).
+    A wrong Schur complement, a fixed input not eliminated, or a wrong V_tail breaks this by orders."""
+    from codegen.admm_batch import stage_weights
+    from codegen.polish import equality_solve, free_tail
+    g, _ = solver
+    data = build_admm_data(g.data.prob, g.data.settings)
+    prob, s = data.prob, g.data.settings
+    W, R = stage_weights(data), data.input2
+    rng = np.random.default_rng(5)
+    nb = 12
+    iu, ix, lam, c, lo_u, hi_u, lo_x, hi_x = _random_classes(prob, nb, rng)
+    tail = free_tail(data) if with_tail else None
+    U, X = equality_solve(prob.A, prob.B, W, R, c, iu, ix, lam, lo_u, hi_u, lo_x, hi_x, s.soft_weight,
+                          s.polish.rho, tail)
+    act = np.abs(ix) == 1
+    b_x = np.where(ix > 0, hi_x, lo_x)
+    ct = c + np.where(ix == 2, s.soft_weight, 0.0) - np.where(ix == -2, s.soft_weight, 0.0) \
+        + np.where(act, lam - s.polish.rho * b_x, 0.0)
+    Wd = np.where(act, s.polish.rho, 0.0)
+    eps = np.finfo(float).eps
+    for b in range(nb):
+        exact, kappa = _kkt_oracle(prob, W, R, ct[b], Wd[b], iu[b], lo_u[b], hi_u[b])
+        assert np.abs(U[b] - exact).max() <= kappa * eps * np.abs(exact).max()
+        Xe = np.zeros(prob.nx)
+        for k in range(prob.horizon):            # X = Gamma U by the model
+            Xe = prob.A @ Xe + prob.B @ U[b, k]
+            assert np.abs(X[b, k] - Xe).max() <= 1e-12 * max(1.0, np.abs(Xe).max())
+    free_tail_stages = sum(int(np.all(iu[b, -2:] == 0) and not act[b, -2:].any()) for b in range(nb))
+    assert free_tail_stages >= nb // 2          # the tail path is exercised
+
+
+def test_restarted_resolve_gives_the_bits_of_a_full_one(plain, tmp_path):
+    """A polish re-solve restarts the backward recursion at the highest stage whose classes or
+    multipliers changed; the stages above keep what they computed.  Oracle: the same generated
+    solver with the restart disabled (every pass from the last stage), on a warm-started sawing
+    flight: every command and input sequence bit for bit.  The twin (which matches the C
+    iteration for iteration) shows restarts below the last stage did happen."""
+    import inspect
+    import codegen.polish as cp
+    from firmware_sim.bench.sequence import fly
+    g = generate(plain, tmp_path / "mpc")
+    full = tmp_path / "full"
+    full.mkdir()
+    for f in g.out_dir.iterdir():
+        text = f.read_text()
+        if f.name.endswith("_solver.c"):
+            line = "int top = ws.p_fresh ? H - 1 : -1, k, i;"
+            assert text.count(line) == 1
+            text = text.replace(line, "int top = H - 1, k, i;\n    (void)ws.p_fresh;")
+        (full / f.name).write_text(text)
+    prob = g.data.prob
+    restarted = CompiledSolver(g.out_dir)
+    seq = fly(restarted, prob, plain.robot, "sawing", 150, {}, {})
+    restarted.reset()
+    every = CompiledSolver(full)
+    every.reset()
+    ref = AdmmReference(build_admm_data(prob, g.data.settings))
+    seen = []
+    orig = cp.equality_solve
+
+    def recording(*a, **k):
+        seen.append((a[5].copy(), a[6].copy(), a[7].copy()))
+        return orig(*a, **k)
+    cp.equality_solve = recording
+    restarts = 0
+    try:
+        for k in range(seq.steps):
+            u1, i1 = restarted.solve(seq.x0[k], seq.ref[k])
+            u2, i2 = every.solve(seq.x0[k], seq.ref[k])
+            assert (i1.status, i1.iterations) == (i2.status, i2.iterations)
+            assert np.array_equal(u1, u2)
+            assert np.array_equal(restarted.input_sequence(), every.input_sequence())
+            seen.clear()
+            ref.solve(seq.x0[k], seq.ref[k])
+            for (u_a, x_a, l_a), (u_b, x_b, l_b) in zip(seen, seen[1:]):
+                if u_a.shape != u_b.shape:
+                    continue
+                changed = (u_a != u_b).any(axis=2) | (x_a != x_b).any(axis=2) | (l_a != l_b).any(axis=2)
+                restarts += int(not changed[0, -1])
+    finally:
+        cp.equality_solve = orig
+    assert "equality_solve" in inspect.getsource(cp.polish)
+    assert restarts >= 20
