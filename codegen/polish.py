@@ -25,6 +25,12 @@ a primal-dual active-set method does (a free input outside its bounds is fixed t
 input with a multiplier of the wrong sign is freed, a state row's class follows its position and
 multiplier) and the next pass re-solves, up to ``passes`` times.
 
+The recursion is the standard (not Joseph) form over each stage's free inputs.  Where every stage
+from some k on has every input free and no active state row (the free tail), the problem there is
+the unconstrained one, whose factor is the generator's data: those stages take its gains
+(:class:`FreeTail`).  The C also restarts a re-solve at the highest stage whose classes or
+multipliers changed, which gives the same bits as a full re-solve, so the twin need not.
+
 Every function works on a batch of QPs at once (leading axis b): the generator's tuning solves
 hundreds together; the twin of the C is the batch of one.
 """

@@ -215,6 +215,8 @@ def memory_estimate(prob: MpcProblem, double: bool, levels: int = 5, offset=None
     # vectors: 2 state bounds + trim + 3 per level (state); 6 input vectors + 3 per level.
     data = (4 * nx * nx + 2 * nx * nu + nu * nu + L * H * (nu * nx + nu * nu) + H * (2 * nu * nx + nx * nx)
             + (3 + 3 * L) * nx + (6 + 2 * L) * nu)
+    if double:
+        data += H * nx * nx                 # the polish's free tail (codegen/polish.py polish_arrays)
     n, nxh = nu * H, nx * H
     work = 7 * n + 10 * nxh + nx + 1      # the ws struct of mpc_solver.c
     if offset is not None:

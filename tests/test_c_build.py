@@ -89,8 +89,10 @@ def test_data_is_const_and_carries_the_factorisation(generated, qp, prob, rng, t
     # delay band's observers (README, "Offset-free")
     nd = 3 if "est_L_T" in arrays else 0
     estimator = (nx * (nx + nd) + 2 * nd * nx + 2 * nd * nu + nu * nu + nd + nx * nx) if nd else 0
+    # with the polish (double): its free tail's cost-to-go H nx^2 (README, "The C API")
+    polish_tail = H * nx * nx if s.polish is not None else 0
     assert stored == (L * H * (nu * nx + nu * nu) + H * (2 * nu * nx + nx * nx) + 4 * nx * nx + 2 * nx * nu
-                      + nu * nu + (3 + 3 * L) * nx + (6 + 2 * L) * nu) + estimator
+                      + nu * nu + (3 + 3 * L) * nx + (6 + 2 * L) * nu) + estimator + polish_tail
     assert stored < prob.n * prob.n                                  # never a dense n x n matrix
     A, B = arrays["A"].reshape(nx, nx), arrays["B"].reshape(nx, nu)
     assert np.array_equal(A, prob.A) and np.array_equal(B, prob.B)
@@ -116,6 +118,17 @@ def test_data_is_const_and_carries_the_factorisation(generated, qp, prob, rng, t
     U = exact_solve_b(factor("exact"), A, B, h[None])[0][0]
     dense = np.linalg.solve(qp.P, qp.Gamma.T @ h.ravel())
     assert np.abs(U.ravel() - dense).max() < 1e-9 * np.abs(dense).max()
+    if s.polish is not None:
+        # V_tail[k]: X_k's unconstrained cost-to-go from the stages above, by the textbook Riccati
+        # recursion S = W + A'SA - A'SB (2N + B'SB)^-1 B'SA from the parsed weights
+        W2, L2, R2 = (arrays[n].reshape(-1, nx if n != "input2" else nu) for n in ("stage2", "terminal2", "input2"))
+        V = arrays["V_tail"].reshape(H, nx, nx)
+        assert np.array_equal(V[H - 1], np.zeros((nx, nx))) and H > 1
+        S = L2
+        for k in range(H - 1, 0, -1):
+            want = A.T @ S @ A - A.T @ S @ B @ np.linalg.solve(R2 + B.T @ S @ B, B.T @ S @ A)
+            assert np.abs(V[k - 1] - want).max() < 1e-9 * np.abs(want).max(), k
+            S = W2 + want
 
 
 def test_null_arguments_are_invalid_input_and_never_written(solver, prob):
