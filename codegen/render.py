@@ -205,9 +205,10 @@ def _rows(values: np.ndarray, row: int | None, double: bool) -> list[str]:
     return [", ".join(items[i:i + row]) + "," for i in range(0, len(items), row)]
 
 
-def memory_estimate(prob: MpcProblem, double: bool, levels: int = 5, offset=None) -> dict[str, int]:
+def memory_estimate(prob: MpcProblem, double: bool, levels: int = 5, offset=None, polish: bool = False) -> dict[str, int]:
     """Flash and RAM the solver will need (data + code estimate; workspace + stack); ``offset``:
-    with <prefix>_step (its arrays, workspace and estimator state, templates/mpc_step.c.j2)."""
+    with <prefix>_step (its arrays, workspace and estimator state, templates/mpc_step.c.j2);
+    ``polish``: with the polish (its free tail's data and its workspace, templates/mpc_polish.c.j2)."""
     size = 8 if double else 4
     nx, nu, H = prob.nx, prob.nu, prob.horizon
     L = levels
@@ -215,10 +216,11 @@ def memory_estimate(prob: MpcProblem, double: bool, levels: int = 5, offset=None
     # vectors: 2 state bounds + trim + 3 per level (state); 6 input vectors + 3 per level.
     data = (4 * nx * nx + 2 * nx * nu + nu * nu + L * H * (nu * nx + nu * nu) + H * (2 * nu * nx + nx * nx)
             + (3 + 3 * L) * nx + (6 + 2 * L) * nu)
-    if double:
-        data += H * nx * nx                 # the polish's free tail (codegen/polish.py polish_arrays)
     n, nxh = nu * H, nx * H
     work = 7 * n + 10 * nxh + nx + 1      # the ws struct of mpc_solver.c
+    if polish:      # V_tail (codegen/polish.py polish_arrays); gains, stored cost-to-go, multipliers, classes
+        data += H * nx * nx
+        work += n * nx + nxh * nx + 3 * nxh + n + 6 * nx * nx + (2 * (n + nxh) + size - 1) // size
     if offset is not None:
         nd, nz = offset.nd, nx + offset.nd
         nh = len(offset.delays)             # one observer per delay of the band
@@ -390,7 +392,8 @@ def write_solver(out_dir: str | Path, data: AdmmData, target: Target, double: bo
         "float": "double" if double else "float", "prefix": prefix,
         "nx": prob.nx, "nu": prob.nu, "horizon": prob.horizon, "ts": prob.ts,
         "settings": asdict(data.settings), "rho_note": list(note), "max_iter_note": list(cap_note),
-        "memory_estimate": memory_estimate(prob, double, data.settings.rho_levels, offset),
+        "memory_estimate": memory_estimate(prob, double, data.settings.rho_levels, offset,
+                                           polish=data.settings.polish is not None),
         "data_sha256": hashlib.sha256(rendered[data_name].encode()).hexdigest(),
     }
     if offset is not None:       # <prefix>_step exists (absent key: the plain solver, as before)
