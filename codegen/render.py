@@ -18,7 +18,7 @@ import numpy as np
 
 from . import __version__, progress
 from .admm import AdmmData, AdmmSettings, build_admm_data
-from .polish import polish_settings
+from .polish import polish_arrays, polish_settings
 from .budget import IterationCap, iteration_cap
 from .condense import MpcProblem, condense, problem_from_config
 from .robot import ConfigError, RobotConfig
@@ -205,9 +205,10 @@ def _rows(values: np.ndarray, row: int | None, double: bool) -> list[str]:
     return [", ".join(items[i:i + row]) + "," for i in range(0, len(items), row)]
 
 
-def memory_estimate(prob: MpcProblem, double: bool, levels: int = 5, offset=None) -> dict[str, int]:
+def memory_estimate(prob: MpcProblem, double: bool, levels: int = 5, offset=None, polish: bool = False) -> dict[str, int]:
     """Flash and RAM the solver will need (data + code estimate; workspace + stack); ``offset``:
-    with <prefix>_step (its arrays, workspace and estimator state, templates/mpc_step.c.j2)."""
+    with <prefix>_step (its arrays, workspace and estimator state, templates/mpc_step.c.j2);
+    ``polish``: with the polish (its free tail's data and its workspace, templates/mpc_polish.c.j2)."""
     size = 8 if double else 4
     nx, nu, H = prob.nx, prob.nu, prob.horizon
     L = levels
@@ -217,6 +218,9 @@ def memory_estimate(prob: MpcProblem, double: bool, levels: int = 5, offset=None
             + (3 + 3 * L) * nx + (6 + 2 * L) * nu)
     n, nxh = nu * H, nx * H
     work = 7 * n + 10 * nxh + nx + 1      # the ws struct of mpc_solver.c
+    if polish:      # V_tail (codegen/polish.py polish_arrays); gains, stored cost-to-go, multipliers, classes
+        data += H * nx * nx
+        work += n * nx + nxh * nx + 3 * nxh + n + 6 * nx * nx + (2 * (n + nxh) + size - 1) // size
     if offset is not None:
         nd, nz = offset.nd, nx + offset.nd
         nh = len(offset.delays)             # one observer per delay of the band
@@ -269,11 +273,24 @@ def _check_fit(prob: MpcProblem, target: Target, double: bool, levels: int, sour
                           f"{GENERATOR_MEMORY_LIMIT / 2**30:g} GiB; use a shorter horizon")
 
 
+def nonzero_pattern(M: np.ndarray) -> list[list[tuple[int, bool]]]:
+    """Per column j of M: the rows m with M[m, j] != 0, each with whether the entry is exactly 1
+    (the polish's products are unrolled over these at render time, templates/mpc_polish.c.j2)."""
+    M = np.asarray(M, dtype=float)
+    return [[(int(m), bool(M[m, j] == 1.0)) for m in np.flatnonzero(M[:, j])] for j in range(M.shape[1])]
+
+
+def model_pattern(prob: MpcProblem, data: AdmmData) -> dict:
+    """The nonzero patterns of A, A', B, B' and 2N, by column (the data arrays of the same names)."""
+    return dict(A_col=nonzero_pattern(prob.A), AT_col=nonzero_pattern(prob.A.T), B_col=nonzero_pattern(prob.B),
+                BT_col=nonzero_pattern(prob.B.T), R_col=nonzero_pattern(data.input2))
+
+
 def render_context(source_name: str, prob: MpcProblem, data: AdmmData, target: Target, double: bool,
                    prefix: str, rho_note: tuple[str, ...], cap_note: tuple[str, ...] = (), offset=None,
                    offset_note: tuple[str, ...] = ()) -> dict:
     P = prefix.upper()
-    arrays = data_arrays(data, P) + ([] if offset is None else offset_arrays(offset, P))
+    arrays = data_arrays(data, P) + polish_arrays(data, P) + ([] if offset is None else offset_arrays(offset, P))
     est = offset is not None     # <prefix>_step: the QP in v = u - u_target, per-stage input bounds
     for a in arrays:
         a["rows"] = _rows(a["values"], a["row"], double)
@@ -288,6 +305,7 @@ def render_context(source_name: str, prob: MpcProblem, data: AdmmData, target: T
         u_hi="ws.hi_u[k * NU + i]" if est else f"{prefix}_u_max[i]",
         u_shift=" + ws.ut[k * NU + i]" if est else "",
         pol=data.settings.polish is not None,
+        sp=model_pattern(prob, data),
     )
 
 
@@ -374,7 +392,8 @@ def write_solver(out_dir: str | Path, data: AdmmData, target: Target, double: bo
         "float": "double" if double else "float", "prefix": prefix,
         "nx": prob.nx, "nu": prob.nu, "horizon": prob.horizon, "ts": prob.ts,
         "settings": asdict(data.settings), "rho_note": list(note), "max_iter_note": list(cap_note),
-        "memory_estimate": memory_estimate(prob, double, data.settings.rho_levels, offset),
+        "memory_estimate": memory_estimate(prob, double, data.settings.rho_levels, offset,
+                                           polish=data.settings.polish is not None),
         "data_sha256": hashlib.sha256(rendered[data_name].encode()).hexdigest(),
     }
     if offset is not None:       # <prefix>_step exists (absent key: the plain solver, as before)
