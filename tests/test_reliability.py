@@ -216,7 +216,9 @@ def test_max_iter_returns_the_iterate_clamped_to_the_bounds(request, tmp_path, c
         assert info.status == res.status and info.iterations == cap
         assert_safe_output(solver, config, u, info)
         if info.status == SOLVED:       # the polish at the cap passed its check: both exact to its
-            assert np.abs(solver.input_sequence() - res.U).max() <= 1e-6   # tolerance (1e-9 x 80 N)
+            # tolerance (double 1e-9 x the 160 N range; float32 2.5 FLT_EPSILON x it, 4.8e-5 N, and
+            # float32's own rounding of the exact optimum: measured 9.4e-6 N against the double twin)
+            assert np.abs(solver.input_sequence() - res.U).max() <= (1e-6 if float_type == "double" else 5e-4)
             continue
         assert info.status == MAX_ITER
         capped += 1
