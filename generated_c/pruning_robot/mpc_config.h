@@ -78,6 +78,8 @@ typedef double mpc_float;
 #define MPC_DELAY_HYPOTHESES 6    /* observers, one per delay of the band */
 #define MPC_FEEDFORWARD 1     /* input targets from the reference's own torque */
 #define MPC_BLS_MAX_ITER 50    /* working-set changes of the input target's box least squares */
+#define MPC_BLS_EPS 1.5865145363832297e-12    /* its least-norm tie-break eps = 1e-09 trace(T'WT)/NU */
+#define MPC_BLS_TOL 1.4210854715202004e-14    /* a bound leaves the working set at a multiplier below -TOL x its terms' size (64 eps) */
 /* observer: steady-state Kalman gain (DARE); noise angle 0.1 deg, rate 0.5 deg/s, */
 /* process 0.01 per state, disturbance walk 0.1 rad/s^2 x J; slowest error pole |z| = 0.904525 */
 /* d estimate clamped to +-330.6, 388.3, 6.327 N m (4x the rotors' authority) */

@@ -37,12 +37,17 @@ extern const mpc_float mpc_rho_u_inv[MPC_RHO_LEVELS * MPC_NU];  /* 1/rho of the 
 extern const mpc_float mpc_rho_x_inv[MPC_RHO_LEVELS * MPC_NX];  /* 1/rho of the state rows, per level */
 extern const mpc_float mpc_soft_step[MPC_RHO_LEVELS * MPC_NX];  /* prox step SOFT_WEIGHT/rho of the soft state rows, per level */
 extern const mpc_float mpc_safe_u[MPC_NU];  /* command returned on invalid input (absolute) */
+extern const mpc_float mpc_V_tail[MPC_H * MPC_NX * MPC_NX];  /* polish free tail: A'S_{k+1}Acl_{k+1} of the exact factor per stage (X_k's unconstrained cost-to-go from the stages above; 0 at k = H-1) */
 extern const mpc_float mpc_est_L_T[MPC_NX * (MPC_NX + MPC_ND)];  /* Kalman gain L' (current form, steady state from the DARE), row-major */
 extern const mpc_float mpc_Ed_T[MPC_ND * MPC_NX];  /* Ed' row-major: disturbance torque -> state (ZOH) */
 extern const mpc_float mpc_torque_ls_T[MPC_NX * MPC_ND];  /* (Ed'M Ed)^-1 Ed'M, transposed: torque a reference step needs */
 extern const mpc_float mpc_min_norm_T[MPC_ND * MPC_NU];  /* least N-norm rotor forces of a torque, transposed */
-extern const mpc_float mpc_bls_H[MPC_NU * MPC_NU];  /* T'(Ed'M Ed)T + reg: box least squares Hessian */
-extern const mpc_float mpc_bls_WT[MPC_ND * MPC_NU];  /* (Ed'M Ed) T: box least squares linear term */
+extern const mpc_float mpc_bls_H[MPC_NU * MPC_NU];  /* H = T'WT + eps I (W = Ed'M Ed): box least squares, < ND free */
+extern const mpc_float mpc_bls_WT[MPC_ND * MPC_NU];  /* W T: box least squares gradient */
+extern const mpc_float mpc_bls_T[MPC_ND * MPC_NU];  /* T: rotor torque map */
+extern const mpc_float mpc_bls_Ts[MPC_ND * MPC_NU];  /* D T, D = 1/|T_i|: box least squares range form, >= ND free */
+extern const mpc_float mpc_bls_D[MPC_ND];  /* D: row scaling of the range form */
+extern const mpc_float mpc_bls_Wi[MPC_ND * MPC_ND];  /* eps D W^-1 D: range form's regularisation */
 extern const mpc_float mpc_d_limit[MPC_ND];  /* box on the disturbance estimate, N m */
 extern const mpc_float mpc_innov_weight[MPC_NX * MPC_NX];  /* S^-1, S = C P C' + V: innovation covariance (scores the delay hypotheses), row-major */
 

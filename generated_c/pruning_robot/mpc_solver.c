@@ -79,7 +79,11 @@ static struct {
     real lam[NXH];      /* state-row multipliers (augmented Lagrangian estimate) */
     real pyu[N];        /* input-row multipliers of the polished answer */
     real pK[N * NX];    /* Riccati gains of the active set, per stage */
-    real pS[NX * NX], pSn[NX * NX], pSB[NX * NU], pG[NU * NU], pAcl[NX * NX], pT[NX * NX], pRK[NU * NX];
+    real pS[NX * NX], pSA[NX * NX], pSB[NX * NU], pG[NU * NU], pT[NU * NU], pM[NU * NX];  /* S, SA, SB, G, G_FF, M */
+    real pV[NXH * NX], pv[NXH]; /* per stage: the cost-to-go from the stages above (A'SA - M'K, A't) */
+    signed char p_cls_u[N], p_cls_x[NXH];   /* the classes and multipliers the last solve used */
+    real p_lam[NXH];
+    int p_fresh;        /* 1: the attempt's first solve (every stage) */
 } ws;
 
 /* ---------------------------------------------------------------- small dense kernels */
@@ -205,23 +209,33 @@ static int ldl_solve(real *restrict G, int n, real *restrict R, int cols)
             G[i * NU + j] = v / dj;
         }
     }
-    for (c = 0; c < cols; ++c) {
-        for (i = 0; i < n; ++i) {                /* L y = r */
-            real v = R[i * cols + c];
-            for (m = 0; m < i; ++m) {
-                v -= G[i * NU + m] * R[m * cols + c];
+    /* The solves a whole row of R at a time (contiguous, so the column loop vectorises); each
+     * entry still sees its subtractions in the order of m, as a column-by-column solve would. */
+    for (i = 0; i < n; ++i) {                    /* L y = r */
+        real *restrict Ri = R + i * cols;
+        for (m = 0; m < i; ++m) {
+            const real l = G[i * NU + m];
+            const real *restrict Rm = R + m * cols;
+            for (c = 0; c < cols; ++c) {
+                Ri[c] -= l * Rm[c];
             }
-            R[i * cols + c] = v;
         }
-        for (i = 0; i < n; ++i) {
-            R[i * cols + c] /= G[i * NU + i];
+    }
+    for (i = 0; i < n; ++i) {
+        const real di = G[i * NU + i];
+        real *restrict Ri = R + i * cols;
+        for (c = 0; c < cols; ++c) {
+            Ri[c] /= di;
         }
-        for (i = n - 1; i >= 0; --i) {           /* L' x = y */
-            real v = R[i * cols + c];
-            for (m = i + 1; m < n; ++m) {
-                v -= G[m * NU + i] * R[m * cols + c];
+    }
+    for (i = n - 1; i >= 0; --i) {               /* L' x = y */
+        real *restrict Ri = R + i * cols;
+        for (m = i + 1; m < n; ++m) {
+            const real l = G[m * NU + i];
+            const real *restrict Rm = R + m * cols;
+            for (c = 0; c < cols; ++c) {
+                Ri[c] -= l * Rm[c];
             }
-            R[i * cols + c] = v;
         }
     }
     return 1;
@@ -680,161 +694,320 @@ static void polish_classify(void)
     }
 }
 
+/* The highest stage whose classes or multipliers differ from those the last solve of this
+ * attempt used (H - 1 for the attempt's first solve, -1 when nothing changed), and the current
+ * ones recorded for the next pass.  The stages above it keep their gains, feed-forward and the
+ * cost-to-go they pass down (ws.pV, ws.pv): re-solving them would give the same bits. */
+static int polish_changed(void)
+{
+    int top = ws.p_fresh ? H - 1 : -1, k, i;
+    for (k = H - 1; k > top; --k) {
+        for (i = 0; i < NU; ++i) {
+            if (ws.cls_u[k * NU + i] != ws.p_cls_u[k * NU + i]) {
+                top = k;
+            }
+        }
+        for (i = 0; i < NX; ++i) {
+            const int j = k * NX + i;
+            if (ws.cls_x[j] != ws.p_cls_x[j] || ws.lam[j] != ws.p_lam[j]) {
+                top = k;
+            }
+        }
+    }
+    for (i = 0; i < N; ++i) {
+        ws.p_cls_u[i] = ws.cls_u[i];
+    }
+    for (i = 0; i < NXH; ++i) {
+        ws.p_cls_x[i] = ws.cls_x[i];
+        ws.p_lam[i] = ws.lam[i];
+    }
+    ws.p_fresh = 0;
+    return top;
+}
+
+/* The first stage of the free tail: from it to the horizon's end every input free and no state
+ * row active, the unconstrained problem, whose factor is data (codegen/polish.py FreeTail). */
+static int polish_tail_start(void)
+{
+    int k, i;
+    for (k = H - 1; k >= 0; --k) {
+        for (i = 0; i < NU; ++i) {
+            if (ws.cls_u[k * NU + i] != 0) {
+                return k + 1;
+            }
+        }
+        for (i = 0; i < NX; ++i) {
+            if (ws.cls_x[k * NX + i] == 1 || ws.cls_x[k * NX + i] == -1) {
+                return k + 1;
+            }
+        }
+    }
+    return 0;
+}
+
+/* S = W~_k + V (V's lower triangle; S exactly symmetric). */
+static void polish_hessian(real *restrict S, int k, const real *restrict V)
+{
+    int i, j;
+    polish_weight(S, k);
+    for (i = 0; i < NX; ++i) {
+        for (j = 0; j <= i; ++j) {
+            S[i * NX + j] += V[i * NX + j];
+        }
+    }
+    for (i = 0; i < NX; ++i) {
+        for (j = 0; j < i; ++j) {
+            S[j * NX + i] = S[i * NX + j];
+        }
+    }
+}
+
 /* The equality-constrained LQ problem of the current classes: backward Riccati recursion
  * factorised here (gains into ws.pK, feed-forward into ws.d), forward pass U -> ws.xt,
- * X = Gamma U -> ws.gxt.  0 on a breakdown. */
+ * X = Gamma U -> ws.gxt.  0 on a breakdown.
+ *
+ * Standard (not Joseph) form over the free inputs F of each stage: with G = 2N + B'SB,
+ * M = (B'SA)_F and the solve G_FF [K_F | d_F] = [M | -(B's + G_F,fixed b_fixed)] (a fixed input's
+ * gain row is 0, its feed-forward its bound), S- = W~ + V, V = A'SA - M'K_F, and
+ * s- = c~ + A'(s + S B d): the cost-to-go of the optimal gains (twin: codegen/polish.py
+ * equality_solve).  S is kept exactly symmetric (its lower triangle computed, mirrored).  The
+ * free tail's stages take the exact factor's gains (data); a re-solve starts at the highest
+ * changed stage (polish_changed). */
+/* The polish's work vectors: static, so a board's stack bound holds with the polish too. */
+static struct {
+    real s[NX], g[NU], b[NU], t[NX], xk[NX];
+    real KD[NU * (NX + 1)];          /* [K_F | d_F] rows of the free inputs, solved together */
+    int fr[NU], fx[NU];              /* the free / fixed inputs of the stage, increasing */
+    real lam[NX], nxt[NX], v[NX];    /* the check's adjoint recursion */
+} pw;
+
 static int polish_solve(void)
 {
     real *restrict S = ws.pS, *restrict SB = ws.pSB, *restrict G = ws.pG;
-    real *restrict Acl = ws.pAcl, *restrict T = ws.pT, *restrict RK = ws.pRK;
-    real s[NX], sn[NX], g[NU], b[NU], Rd[NU], t[NX], xk[NX];
-    real KD[NU * (NX + 1)];          /* [K_k | d_k] rows, solved together */
-    int k, i, j, m;
+    real *restrict SA = ws.pSA, *restrict T = ws.pT, *restrict M = ws.pM;
+    real *const s = pw.s, *const g = pw.g, *const b = pw.b, *const t = pw.t, *const xk = pw.xk;
+    real *const KD = pw.KD;
+    int *const fr = pw.fr, *const fx = pw.fx;
+    const int top = polish_changed(), tail = polish_tail_start();
+    int k, i, j, a, c, nf, nfx;
 
-    polish_weight(S, H - 1);
-    for (i = 0; i < NX; ++i) {
-        s[i] = polish_ct((H - 1) * NX + i);
+    if (top >= 0) {                                         /* S (below the tail), s of stage top */
+        for (i = 0; i < NX; ++i) {
+            s[i] = polish_ct(top * NX + i);
+        }
+        if (top == H - 1) {
+            if (top < tail) {
+                polish_weight(S, top);
+            }
+        } else {
+            for (i = 0; i < NX; ++i) {
+                s[i] += ws.pv[top * NX + i];
+            }
+            if (top < tail) {
+                polish_hessian(S, top, (top + 1 >= tail ? mpc_V_tail : ws.pV) + top * NX * NX);
+            }
+        }
     }
-    for (k = H - 1; k >= 0; --k) {
-        for (i = 0; i < NX; ++i) {                          /* SB = S B */
-            for (j = 0; j < NU; ++j) {
-                real v = (real)0;
-                for (m = 0; m < NX; ++m) {
-                    v += S[i * NX + m] * mpc_B[m * NU + j];
+    for (k = top; k >= 0; --k) {
+        real *restrict Kk = ws.pK + k * NU * NX;
+        real *restrict dk = ws.d + k * NU;
+        if (k >= tail) {                                    /* free tail: the exact factor */
+            const real *restrict Ke = mpc_K_exact + k * NU * NX;
+            const real *restrict Le = mpc_LbT_exact + k * NX * NU;
+            const real *restrict Ae = mpc_Acl_exact + k * NX * NX;
+            for (i = 0; i < NU * NX; ++i) {
+                Kk[i] = Ke[i];
+            }
+            zero(dk, NU);
+            sub_mt_x(dk, Le, s, NX, NU);                    /* d = -(B G^-1)'s */
+            if (k > 0) {
+                real *restrict pvk = ws.pv + (k - 1) * NX;
+                zero(pvk, NX);
+                acc_mt_x(pvk, Ae, s, NX, NX);               /* s = c~ + Acl's */
+                for (i = 0; i < NX; ++i) {
+                    s[i] = polish_ct((k - 1) * NX + i) + pvk[i];
                 }
-                SB[i * NU + j] = v;
-            }
-        }
-        for (i = 0; i < NU; ++i) {                          /* G = R + B'SB, g = B's */
-            real v = (real)0;
-            for (j = 0; j < NU; ++j) {
-                real gij = mpc_input2[i * NU + j];
-                for (m = 0; m < NX; ++m) {
-                    gij += mpc_B[m * NU + i] * SB[m * NU + j];
+                if (k == tail) {                            /* the stage below factorises: S = W~ + V */
+                    polish_hessian(S, k - 1, mpc_V_tail + (k - 1) * NX * NX);
                 }
-                G[i * NU + j] = gij;
             }
-            for (m = 0; m < NX; ++m) {
-                v += mpc_B[m * NU + i] * s[m];
-            }
-            g[i] = v;
+            continue;
         }
+        nf = nfx = 0;
         for (i = 0; i < NU; ++i) {
             const int cls = ws.cls_u[k * NU + i];
             b[i] = cls > 0 ? ws.hi_u[k * NU + i] : cls < 0 ? ws.lo_u[k * NU + i] : (real)0;
-        }
-        for (i = 0; i < NU; ++i) {                          /* right-hand sides [SB'A | d] */
-            const int fixed = ws.cls_u[k * NU + i] != 0;
-            real v = g[i];
-            for (j = 0; j < NU; ++j) {
-                v += G[i * NU + j] * b[j];
+            if (cls == 0) {
+                fr[nf++] = i;
+            } else {
+                fx[nfx++] = i;
             }
+        }
+        for (i = 0; i < NX; ++i) {                          /* SB = S B */
+            const real *restrict Si = S + i * NX;
+            SB[i * NU + 0] = Si[0] * mpc_B[0] + Si[1] * mpc_B[6] + Si[2] * mpc_B[12] + Si[3] * mpc_B[18] + Si[4] * mpc_B[24] + Si[5] * mpc_B[30];
+            SB[i * NU + 1] = Si[0] * mpc_B[1] + Si[1] * mpc_B[7] + Si[2] * mpc_B[13] + Si[3] * mpc_B[19] + Si[4] * mpc_B[25] + Si[5] * mpc_B[31];
+            SB[i * NU + 2] = Si[0] * mpc_B[2] + Si[1] * mpc_B[8] + Si[2] * mpc_B[14] + Si[3] * mpc_B[20] + Si[4] * mpc_B[26] + Si[5] * mpc_B[32];
+            SB[i * NU + 3] = Si[0] * mpc_B[3] + Si[1] * mpc_B[9] + Si[2] * mpc_B[15] + Si[3] * mpc_B[21] + Si[4] * mpc_B[27] + Si[5] * mpc_B[33];
+            SB[i * NU + 4] = Si[0] * mpc_B[4] + Si[1] * mpc_B[10] + Si[3] * mpc_B[22] + Si[4] * mpc_B[28];
+            SB[i * NU + 5] = Si[0] * mpc_B[5] + Si[1] * mpc_B[11] + Si[3] * mpc_B[23] + Si[4] * mpc_B[29];
+        }
+        g[0] = s[0] * mpc_B[0] + s[1] * mpc_B[6] + s[2] * mpc_B[12] + s[3] * mpc_B[18] + s[4] * mpc_B[24] + s[5] * mpc_B[30];   /* g = B's, G = 2N + B'SB (lower) */
+        for (j = 0; j <= 0; ++j) {
+            G[0 * NU + j] = mpc_input2[0 * NU + j] + SB[0 + j] * mpc_B[0] + SB[6 + j] * mpc_B[6] + SB[12 + j] * mpc_B[12] + SB[18 + j] * mpc_B[18] + SB[24 + j] * mpc_B[24] + SB[30 + j] * mpc_B[30];
+        }
+        g[1] = s[0] * mpc_B[1] + s[1] * mpc_B[7] + s[2] * mpc_B[13] + s[3] * mpc_B[19] + s[4] * mpc_B[25] + s[5] * mpc_B[31];   /* g = B's, G = 2N + B'SB (lower) */
+        for (j = 0; j <= 1; ++j) {
+            G[1 * NU + j] = mpc_input2[1 * NU + j] + SB[0 + j] * mpc_B[1] + SB[6 + j] * mpc_B[7] + SB[12 + j] * mpc_B[13] + SB[18 + j] * mpc_B[19] + SB[24 + j] * mpc_B[25] + SB[30 + j] * mpc_B[31];
+        }
+        g[2] = s[0] * mpc_B[2] + s[1] * mpc_B[8] + s[2] * mpc_B[14] + s[3] * mpc_B[20] + s[4] * mpc_B[26] + s[5] * mpc_B[32];   /* g = B's, G = 2N + B'SB (lower) */
+        for (j = 0; j <= 2; ++j) {
+            G[2 * NU + j] = mpc_input2[2 * NU + j] + SB[0 + j] * mpc_B[2] + SB[6 + j] * mpc_B[8] + SB[12 + j] * mpc_B[14] + SB[18 + j] * mpc_B[20] + SB[24 + j] * mpc_B[26] + SB[30 + j] * mpc_B[32];
+        }
+        g[3] = s[0] * mpc_B[3] + s[1] * mpc_B[9] + s[2] * mpc_B[15] + s[3] * mpc_B[21] + s[4] * mpc_B[27] + s[5] * mpc_B[33];   /* g = B's, G = 2N + B'SB (lower) */
+        for (j = 0; j <= 3; ++j) {
+            G[3 * NU + j] = mpc_input2[3 * NU + j] + SB[0 + j] * mpc_B[3] + SB[6 + j] * mpc_B[9] + SB[12 + j] * mpc_B[15] + SB[18 + j] * mpc_B[21] + SB[24 + j] * mpc_B[27] + SB[30 + j] * mpc_B[33];
+        }
+        g[4] = s[0] * mpc_B[4] + s[1] * mpc_B[10] + s[3] * mpc_B[22] + s[4] * mpc_B[28];   /* g = B's, G = 2N + B'SB (lower) */
+        for (j = 0; j <= 4; ++j) {
+            G[4 * NU + j] = mpc_input2[4 * NU + j] + SB[0 + j] * mpc_B[4] + SB[6 + j] * mpc_B[10] + SB[18 + j] * mpc_B[22] + SB[24 + j] * mpc_B[28];
+        }
+        g[5] = s[0] * mpc_B[5] + s[1] * mpc_B[11] + s[3] * mpc_B[23] + s[4] * mpc_B[29];   /* g = B's, G = 2N + B'SB (lower) */
+        for (j = 0; j <= 5; ++j) {
+            G[5 * NU + j] = mpc_input2[5 * NU + j] + SB[0 + j] * mpc_B[5] + SB[6 + j] * mpc_B[11] + SB[18 + j] * mpc_B[23] + SB[24 + j] * mpc_B[29];
+        }
+        for (a = 0; a < nf; ++a) {                          /* G_FF, [M | -(g + G b)] of the free rows */
+            const int r = fr[a];
+            real v = g[r];
+            real *restrict Ma = M + a * NX;
+            for (c = 0; c < nfx; ++c) {
+                j = fx[c];
+                v += (j <= r ? G[r * NU + j] : G[j * NU + r]) * b[j];
+            }
+            for (c = 0; c <= a; ++c) {
+                T[a * NU + c] = G[r * NU + fr[c]];
+            }
+            Ma[0] = SB[0 + r];
+            Ma[1] = SB[6 + r];
+            Ma[2] = SB[12 + r];
+            Ma[3] = SB[0 + r] * mpc_A[3] + SB[18 + r];
+            Ma[4] = SB[6 + r] * mpc_A[10] + SB[24 + r];
+            Ma[5] = SB[12 + r] * mpc_A[17] + SB[30 + r];
             for (j = 0; j < NX; ++j) {
-                real a = (real)0;
-                if (!fixed) {
-                    for (m = 0; m < NX; ++m) {
-                        a += SB[m * NU + i] * mpc_A[m * NX + j];
-                    }
-                }
-                KD[i * (NX + 1) + j] = a;
+                KD[a * (NX + 1) + j] = Ma[j];
             }
-            KD[i * (NX + 1) + NX] = fixed ? b[i] : -v;
+            KD[a * (NX + 1) + NX] = -v;
         }
-        for (i = 0; i < NU; ++i) {                          /* fixed inputs: identity rows */
-            for (j = 0; j < NU; ++j) {
-                if (ws.cls_u[k * NU + i] != 0 || ws.cls_u[k * NU + j] != 0) {
-                    T[i * NU + j] = i == j ? (real)1 : (real)0;
-                } else {
-                    T[i * NU + j] = G[i * NU + j];
-                }
-            }
-        }
-        if (!ldl_solve(T, NU, KD, NX + 1)) {
+        if (nf > 0 && !ldl_solve(T, nf, KD, NX + 1)) {
             return 0;
         }
         for (i = 0; i < NU; ++i) {
             for (j = 0; j < NX; ++j) {
-                ws.pK[(k * NU + i) * NX + j] = KD[i * (NX + 1) + j];
+                Kk[i * NX + j] = (real)0;
             }
-            ws.d[k * NU + i] = KD[i * (NX + 1) + NX];
+            dk[i] = b[i];
+        }
+        for (a = 0; a < nf; ++a) {
+            for (j = 0; j < NX; ++j) {
+                Kk[fr[a] * NX + j] = KD[a * (NX + 1) + j];
+            }
+            dk[fr[a]] = KD[a * (NX + 1) + NX];
         }
         if (k > 0) {
-            const real *restrict Kk = ws.pK + k * NU * NX;
-            const real *restrict dk = ws.d + k * NU;
-            for (i = 0; i < NX; ++i) {                      /* Acl = A - B K, t = S B d + s */
+            for (i = 0; i < NX; ++i) {                      /* t = s + S B d */
                 real v = s[i];
-                for (j = 0; j < NX; ++j) {
-                    real a = mpc_A[i * NX + j];
-                    for (m = 0; m < NU; ++m) {
-                        a -= mpc_B[i * NU + m] * Kk[m * NX + j];
-                    }
-                    Acl[i * NX + j] = a;
-                }
-                for (m = 0; m < NU; ++m) {
-                    v += SB[i * NU + m] * dk[m];
+                for (j = 0; j < NU; ++j) {
+                    v += SB[i * NU + j] * dk[j];
                 }
                 t[i] = v;
             }
-            for (i = 0; i < NU; ++i) {                      /* Rd = R d, RK = R K */
-                real v = (real)0;
-                for (m = 0; m < NU; ++m) {
-                    v += mpc_input2[i * NU + m] * dk[m];
-                }
-                Rd[i] = v;
-                for (j = 0; j < NX; ++j) {
-                    real a = (real)0;
-                    for (m = 0; m < NU; ++m) {
-                        a += mpc_input2[i * NU + m] * Kk[m * NX + j];
-                    }
-                    RK[i * NX + j] = a;
-                }
+            ws.pv[(k - 1) * NX + 0] = t[0];
+            ws.pv[(k - 1) * NX + 1] = t[1];
+            ws.pv[(k - 1) * NX + 2] = t[2];
+            ws.pv[(k - 1) * NX + 3] = t[0] * mpc_A[3] + t[3];
+            ws.pv[(k - 1) * NX + 4] = t[1] * mpc_A[10] + t[4];
+            ws.pv[(k - 1) * NX + 5] = t[2] * mpc_A[17] + t[5];
+            for (i = 0; i < NX; ++i) {                      /* s = c~ + A't */
+                s[i] = polish_ct((k - 1) * NX + i) + ws.pv[(k - 1) * NX + i];
             }
-            for (i = 0; i < NX; ++i) {                      /* s = ct - K'Rd + Acl't */
-                real v = polish_ct((k - 1) * NX + i);
-                for (m = 0; m < NU; ++m) {
-                    v -= Kk[m * NX + i] * Rd[m];
-                }
-                for (m = 0; m < NX; ++m) {
-                    v += Acl[m * NX + i] * t[m];
-                }
-                sn[i] = v;
+            for (i = 0; i < NX; ++i) {                      /* SA = S A */
+                const real *restrict Si = S + i * NX;
+                SA[i * NX + 0] = Si[0];
+                SA[i * NX + 1] = Si[1];
+                SA[i * NX + 2] = Si[2];
+                SA[i * NX + 3] = Si[0] * mpc_A[3] + Si[3];
+                SA[i * NX + 4] = Si[1] * mpc_A[10] + Si[4];
+                SA[i * NX + 5] = Si[2] * mpc_A[17] + Si[5];
             }
-            for (i = 0; i < NX; ++i) {                      /* T = S Acl */
-                for (j = 0; j < NX; ++j) {
-                    real v = (real)0;
-                    for (m = 0; m < NX; ++m) {
-                        v += S[i * NX + m] * Acl[m * NX + j];
-                    }
-                    T[i * NX + j] = v;
+            polish_weight(S, k - 1);                        /* S = W~ + V, V = A'SA - M'K_F */
+            for (j = 0; j <= 0; ++j) {
+                real v = SA[0 + j];
+                for (a = 0; a < nf; ++a) {
+                    v -= M[a * NX + 0] * KD[a * (NX + 1) + j];
                 }
+                ws.pV[(k - 1) * NX * NX + 0 * NX + j] = v;
+                S[0 * NX + j] += v;
             }
-            polish_weight(S, k - 1);                        /* S = W~ + K'RK + Acl'S Acl */
+            for (j = 0; j <= 1; ++j) {
+                real v = SA[6 + j];
+                for (a = 0; a < nf; ++a) {
+                    v -= M[a * NX + 1] * KD[a * (NX + 1) + j];
+                }
+                ws.pV[(k - 1) * NX * NX + 1 * NX + j] = v;
+                S[1 * NX + j] += v;
+            }
+            for (j = 0; j <= 2; ++j) {
+                real v = SA[12 + j];
+                for (a = 0; a < nf; ++a) {
+                    v -= M[a * NX + 2] * KD[a * (NX + 1) + j];
+                }
+                ws.pV[(k - 1) * NX * NX + 2 * NX + j] = v;
+                S[2 * NX + j] += v;
+            }
+            for (j = 0; j <= 3; ++j) {
+                real v = SA[0 + j] * mpc_A[3] + SA[18 + j];
+                for (a = 0; a < nf; ++a) {
+                    v -= M[a * NX + 3] * KD[a * (NX + 1) + j];
+                }
+                ws.pV[(k - 1) * NX * NX + 3 * NX + j] = v;
+                S[3 * NX + j] += v;
+            }
+            for (j = 0; j <= 4; ++j) {
+                real v = SA[6 + j] * mpc_A[10] + SA[24 + j];
+                for (a = 0; a < nf; ++a) {
+                    v -= M[a * NX + 4] * KD[a * (NX + 1) + j];
+                }
+                ws.pV[(k - 1) * NX * NX + 4 * NX + j] = v;
+                S[4 * NX + j] += v;
+            }
+            for (j = 0; j <= 5; ++j) {
+                real v = SA[12 + j] * mpc_A[17] + SA[30 + j];
+                for (a = 0; a < nf; ++a) {
+                    v -= M[a * NX + 5] * KD[a * (NX + 1) + j];
+                }
+                ws.pV[(k - 1) * NX * NX + 5 * NX + j] = v;
+                S[5 * NX + j] += v;
+            }
             for (i = 0; i < NX; ++i) {
-                for (j = 0; j < NX; ++j) {
-                    real v = (real)0;
-                    for (m = 0; m < NU; ++m) {
-                        v += Kk[m * NX + i] * RK[m * NX + j];
-                    }
-                    for (m = 0; m < NX; ++m) {
-                        v += Acl[m * NX + i] * T[m * NX + j];
-                    }
-                    ws.pSn[i * NX + j] = S[i * NX + j] + v;
+                for (j = 0; j < i; ++j) {
+                    S[j * NX + i] = S[i * NX + j];
                 }
-            }
-            for (i = 0; i < NX; ++i) {
-                for (j = 0; j < NX; ++j) {
-                    S[i * NX + j] = (real)0.5 * (ws.pSn[i * NX + j] + ws.pSn[j * NX + i]);
-                }
-                s[i] = sn[i];
             }
         }
     }
     zero(xk, NX);
-    for (k = 0; k < H; ++k) {
+    for (k = 0; k < H; ++k) {                               /* u = d - K x, x+ = A x + B u */
+        const real *u = ws.xt + k * NU;
+        real *xn = ws.gxt + k * NX;
         b_minus_m_x(ws.xt + k * NU, ws.d + k * NU, ws.pK + k * NU * NX, xk, NU, NX);
-        model_step(ws.gxt + k * NX, xk, ws.xt + k * NU);
+        xn[0] = xk[0] + xk[3] * mpc_A_T[18] + u[0] * mpc_B_T[0] + u[1] * mpc_B_T[6] + u[2] * mpc_B_T[12] + u[3] * mpc_B_T[18] + u[4] * mpc_B_T[24] + u[5] * mpc_B_T[30];
+        xn[1] = xk[1] + xk[4] * mpc_A_T[25] + u[0] * mpc_B_T[1] + u[1] * mpc_B_T[7] + u[2] * mpc_B_T[13] + u[3] * mpc_B_T[19] + u[4] * mpc_B_T[25] + u[5] * mpc_B_T[31];
+        xn[2] = xk[2] + xk[5] * mpc_A_T[32] + u[0] * mpc_B_T[2] + u[1] * mpc_B_T[8] + u[2] * mpc_B_T[14] + u[3] * mpc_B_T[20];
+        xn[3] = xk[3] + u[0] * mpc_B_T[3] + u[1] * mpc_B_T[9] + u[2] * mpc_B_T[15] + u[3] * mpc_B_T[21] + u[4] * mpc_B_T[27] + u[5] * mpc_B_T[33];
+        xn[4] = xk[4] + u[0] * mpc_B_T[4] + u[1] * mpc_B_T[10] + u[2] * mpc_B_T[16] + u[3] * mpc_B_T[22] + u[4] * mpc_B_T[28] + u[5] * mpc_B_T[34];
+        xn[5] = xk[5] + u[0] * mpc_B_T[5] + u[1] * mpc_B_T[11] + u[2] * mpc_B_T[17] + u[3] * mpc_B_T[23];
         for (i = 0; i < NX; ++i) {
-            xk[i] = ws.gxt[k * NX + i];
+            xk[i] = xn[i];
         }
     }
     return 1;
@@ -847,7 +1020,7 @@ static int polish_check(real *prim_out, real *stat_out)
 {
     const real w = (real)MPC_SOFT_WEIGHT, rho = (real)MPC_POLISH_RHO;
     const real tol_u = (real)MPC_POLISH_TOL_U, tol_x = (real)MPC_POLISH_TOL_X;
-    real lam[NX], nxt[NX], v[NX];
+    real *const lam = pw.lam, *const nxt = pw.nxt, *const v = pw.v;
     real scale = ws.q_norm, prim_u = (real)0, prim_x = (real)0, stat = (real)0, ty;
     int ok = 1, k, i;
 
@@ -872,21 +1045,27 @@ static int polish_check(real *prim_out, real *stat_out)
                 lam[i] = v[i];
             }
         } else {
-            for (i = 0; i < NX; ++i) {
-                nxt[i] = v[i];
-            }
-            acc_mt_x(nxt, mpc_A, lam, NX, NX);
+            nxt[0] = v[0] + lam[0];
+            nxt[1] = v[1] + lam[1];
+            nxt[2] = v[2] + lam[2];
+            nxt[3] = v[3] + lam[0] * mpc_A[3] + lam[3];
+            nxt[4] = v[4] + lam[1] * mpc_A[10] + lam[4];
+            nxt[5] = v[5] + lam[2] * mpc_A[17] + lam[5];
             for (i = 0; i < NX; ++i) {
                 lam[i] = nxt[i];
             }
         }
-        for (i = 0; i < NU; ++i) {
-            ws.pyu[k * NU + i] = (real)0;
+        {
+            const real *restrict U = ws.xt + k * NU;
+            real *restrict yk = ws.pyu + k * NU;
+            yk[0] = -(U[0] * mpc_input2[0] + lam[0] * mpc_B[0] + lam[1] * mpc_B[6] + lam[2] * mpc_B[12] + lam[3] * mpc_B[18] + lam[4] * mpc_B[24] + lam[5] * mpc_B[30]);
+            yk[1] = -(U[1] * mpc_input2[7] + lam[0] * mpc_B[1] + lam[1] * mpc_B[7] + lam[2] * mpc_B[13] + lam[3] * mpc_B[19] + lam[4] * mpc_B[25] + lam[5] * mpc_B[31]);
+            yk[2] = -(U[2] * mpc_input2[14] + lam[0] * mpc_B[2] + lam[1] * mpc_B[8] + lam[2] * mpc_B[14] + lam[3] * mpc_B[20] + lam[4] * mpc_B[26] + lam[5] * mpc_B[32]);
+            yk[3] = -(U[3] * mpc_input2[21] + lam[0] * mpc_B[3] + lam[1] * mpc_B[9] + lam[2] * mpc_B[15] + lam[3] * mpc_B[21] + lam[4] * mpc_B[27] + lam[5] * mpc_B[33]);
+            yk[4] = -(U[4] * mpc_input2[28] + lam[0] * mpc_B[4] + lam[1] * mpc_B[10] + lam[3] * mpc_B[22] + lam[4] * mpc_B[28]);
+            yk[5] = -(U[5] * mpc_input2[35] + lam[0] * mpc_B[5] + lam[1] * mpc_B[11] + lam[3] * mpc_B[23] + lam[4] * mpc_B[29]);
         }
-        acc_mt_x(ws.pyu + k * NU, mpc_input2, ws.xt + k * NU, NU, NU);
-        acc_mt_x(ws.pyu + k * NU, mpc_B, lam, NX, NU);
         for (i = 0; i < NU; ++i) {
-            ws.pyu[k * NU + i] = -ws.pyu[k * NU + i];
             scale = maxr(scale, absr(ws.pyu[k * NU + i]));
         }
     }
@@ -949,12 +1128,12 @@ static int polish_check(real *prim_out, real *stat_out)
     return ok;
 }
 
-/* One polish attempt from the current ADMM iterate: 1 when the checked answer is in ws.xt
- * (U), ws.gxt (X), ws.pyu, ws.lam (multipliers). */
-static int polish(real *prim_out, real *stat_out)
+/* One polish attempt from the current classes: 1 when the checked answer is in ws.xt (U),
+ * ws.gxt (X), ws.pyu, ws.lam (multipliers). */
+static int polish_passes(real *prim_out, real *stat_out)
 {
     int pass, i;
-    polish_classify();
+    ws.p_fresh = 1;
     for (pass = 0; pass < MPC_POLISH_PASSES; ++pass) {
         int ok;
         if (!polish_solve()) {
@@ -971,6 +1150,28 @@ static int polish(real *prim_out, real *stat_out)
         }
     }
     return 0;
+}
+
+/* The polish of an ADMM iterate. */
+static int polish(real *prim_out, real *stat_out)
+{
+    polish_classify();
+    return polish_passes(prim_out, stat_out);
+}
+
+/* The polish of the shifted warm start, before any iteration.  The shift left the last stage's
+ * dual at zero, which says nothing about its activity (its primal repeats the stage before):
+ * its inputs take the classes of the stage before, the guess the repeated primal makes. */
+static int polish_warm(real *prim_out, real *stat_out)
+{
+    polish_classify();
+    {
+        int i;
+        for (i = 0; i < NU; ++i) {
+            ws.cls_u[(H - 1) * NU + i] = ws.cls_u[(H - 2) * NU + i];
+        }
+    }
+    return polish_passes(prim_out, stat_out);
 }
 
 /* A successful polish: its answer and multipliers become the iterate (and the next warm start). */
@@ -1098,7 +1299,7 @@ int mpc_solve_trace(const mpc_float x0[NX], const mpc_float ref[NXH],
             ws.z_x[i] = clampr(ws.gx[i], ws.lo_x[i], ws.hi_x[i]);
         }
         if (warm_start) {
-            polished = polish(&pol_prim, &pol_dual);   /* the warm start's active set, before any iteration */
+            polished = polish_warm(&pol_prim, &pol_dual);   /* the warm start's active set, before any iteration */
         }
         for (it = 1; it <= MPC_MAX_ITER && !polished; ++it) {
             admm_iteration(&prim, &pscale);
@@ -1269,97 +1470,162 @@ void mpc_last_qp(mpc_float x0[MPC_NX], mpc_float u_target[MPC_N], mpc_float d[MP
     }
 }
 
-/* Solve the small box-constrained least squares min 1/2 u'Hu + g'u, lo <= u <= hi
- * (H = mpc_bls_H, positive definite) by a primal active-set method: at most
- * MPC_BLS_MAX_ITER working-set changes, always a point inside the box. */
-static void box_least_squares(const real g[NU], real u[NU])
+/* The input target's box least squares  min 1/2 |T u - tau|^2_W + eps/2 |u|^2, lo <= u <= hi
+ * (the closest achievable torque, then the least-norm forces; numpy twin:
+ * codegen/estimator.box_least_squares) by a primal active-set method: at most
+ * MPC_BLS_MAX_ITER working-set changes, always a point inside the box.  A working set with
+ * at least ND free inputs is solved in range form, u_F = Ts_F' y with
+ * (Ts_F Ts_F' + mpc_bls_Wi) y = D r (ND x ND, conditioned like T's rows: float32 resolves it,
+ * while the eps-pivots of the normal equations it does not); one with fewer free inputs by the
+ * normal equations of mpc_bls_H.  Its work arrays are static (stack). */
+static struct {
+    real target[NU], step[NU], grad[NU], M[NU * NU], rhs[NU], r[ND];
+    int fixed[NU], idx[NU];      /* working set: +1 / -1 held at the upper / lower bound */
+} bls;
+
+/* The working set's optimum over the free inputs bls.idx[0..nf) into bls.target; 0 on a
+ * breakdown (not positive definite in this precision). */
+static int bls_free_optimum(const real tau[ND], const real u[NU], int nf)
 {
-    const real *restrict Hm = mpc_bls_H;
-    int fixed[NU];
-    real target[NU], step[NU], grad[NU], M[NU * NU], rhs[NU];
-    int it, i, j, r;
+    int i, j, r;
+    for (i = 0; i < ND; ++i) {                      /* r = tau - T_x u_x */
+        real v = tau[i];
+        for (j = 0; j < NU; ++j) {
+            if (bls.fixed[j]) {
+                v -= mpc_bls_T[i * NU + j] * u[j];
+            }
+        }
+        bls.r[i] = v;
+    }
+    if (nf >= ND) {
+        for (i = 0; i < ND; ++i) {
+            for (j = 0; j < ND; ++j) {
+                real v = mpc_bls_Wi[i * ND + j];
+                for (r = 0; r < nf; ++r) {
+                    v += mpc_bls_Ts[i * NU + bls.idx[r]] * mpc_bls_Ts[j * NU + bls.idx[r]];
+                }
+                bls.M[i * NU + j] = v;
+            }
+            bls.rhs[i] = mpc_bls_D[i] * bls.r[i];
+        }
+        if (!ldl_solve(bls.M, ND, bls.rhs, 1)) {
+            return 0;
+        }
+        for (r = 0; r < nf; ++r) {
+            real v = (real)0;
+            for (i = 0; i < ND; ++i) {
+                v += mpc_bls_Ts[i * NU + bls.idx[r]] * bls.rhs[i];
+            }
+            bls.target[bls.idx[r]] = v;
+        }
+        return 1;
+    }
+    for (r = 0; r < nf; ++r) {
+        real v = (real)0;
+        for (i = 0; i < ND; ++i) {
+            v += mpc_bls_WT[i * NU + bls.idx[r]] * bls.r[i];
+        }
+        bls.rhs[r] = v;
+        for (j = 0; j < nf; ++j) {
+            bls.M[r * NU + j] = mpc_bls_H[bls.idx[r] * NU + bls.idx[j]];
+        }
+    }
+    if (!ldl_solve(bls.M, nf, bls.rhs, 1)) {
+        return 0;
+    }
+    for (r = 0; r < nf; ++r) {
+        bls.target[bls.idx[r]] = bls.rhs[r];
+    }
+    return 1;
+}
+
+static void box_least_squares(const real tau[ND], real u[NU])
+{
+    int it, i, r;
     for (i = 0; i < NU; ++i) {
         u[i] = clampr((real)0, mpc_u_min[i], mpc_u_max[i]);
-        fixed[i] = 0;
+        bls.fixed[i] = 0;
     }
     for (it = 0; it < MPC_BLS_MAX_ITER; ++it) {
-        int idx[NU], nf = 0, block = -1;
+        int nf = 0, block = -1, side = 0;
         real alpha = (real)1;
         for (i = 0; i < NU; ++i) {
-            target[i] = u[i];
-            if (!fixed[i]) {
-                idx[nf++] = i;
+            bls.target[i] = u[i];
+            if (!bls.fixed[i]) {
+                bls.idx[nf++] = i;
             }
         }
-        /* free part: H_ff t = -(g_f + H_fx u_x), by an LDL' factorisation (H_ff is positive definite) */
-        for (r = 0; r < nf; ++r) {
-            real acc = g[idx[r]];
-            for (j = 0; j < NU; ++j) {
-                if (fixed[j]) {
-                    acc += Hm[idx[r] * NU + j] * u[j];
-                }
-            }
-            rhs[r] = -acc;
-            for (j = 0; j < nf; ++j) {
-                M[r * NU + j] = Hm[idx[r] * NU + idx[j]];
-            }
-        }
-        if (!ldl_solve(M, nf, rhs, 1)) {
-            return;         /* not positive definite in this precision: keep the feasible u */
-        }
-        for (r = 0; r < nf; ++r) {
-            target[idx[r]] = rhs[r];
+        if (nf > 0 && !bls_free_optimum(tau, u, nf)) {
+            return;         /* keep the feasible u */
         }
         /* the longest feasible step towards the working set's optimum */
         for (i = 0; i < NU; ++i) {
-            step[i] = target[i] - u[i];
+            bls.step[i] = bls.target[i] - u[i];
         }
         for (r = 0; r < nf; ++r) {
+            const real st = bls.step[bls.idx[r]];
             real a;
-            i = idx[r];
-            if (step[i] > (real)0 && u[i] + step[i] > mpc_u_max[i]) {
-                a = (mpc_u_max[i] - u[i]) / step[i];
-            } else if (step[i] < (real)0 && u[i] + step[i] < mpc_u_min[i]) {
-                a = (mpc_u_min[i] - u[i]) / step[i];
+            int sd;
+            i = bls.idx[r];
+            if (st > (real)0 && u[i] + st > mpc_u_max[i]) {
+                a = (mpc_u_max[i] - u[i]) / st;
+                sd = 1;
+            } else if (st < (real)0 && u[i] + st < mpc_u_min[i]) {
+                a = (mpc_u_min[i] - u[i]) / st;
+                sd = -1;
             } else {
                 continue;
             }
             if (a < alpha) {
                 alpha = a;
                 block = i;
+                side = sd;
             }
         }
         for (i = 0; i < NU; ++i) {
-            u[i] = clampr(u[i] + alpha * step[i], mpc_u_min[i], mpc_u_max[i]);
+            u[i] = clampr(u[i] + alpha * bls.step[i], mpc_u_min[i], mpc_u_max[i]);
         }
-        if (block >= 0) {
-            fixed[block] = 1;
+        if (block >= 0) {               /* held exactly at the bound it met, on that side */
+            bls.fixed[block] = side;
+            u[block] = side > 0 ? mpc_u_max[block] : mpc_u_min[block];
             continue;
         }
-        /* optimal on the working set: release the bound with the most negative multiplier */
+        /* optimal on the working set: release the bound with the most negative multiplier;
+         * grad = (W T)'(T u - tau) + eps u, beyond the rounding of its terms */
         {
             real gmax = (real)0, worst = (real)0;
             int leave = -1;
-            for (i = 0; i < NU; ++i) {
-                grad[i] = g[i];
+            for (i = 0; i < ND; ++i) {          /* r = T u - tau; step = |T||u| + |tau| */
+                real v = -tau[i], m = absr(tau[i]);
+                for (r = 0; r < NU; ++r) {
+                    v += mpc_bls_T[i * NU + r] * u[r];
+                    m += absr(mpc_bls_T[i * NU + r] * u[r]);
+                }
+                bls.r[i] = v;
+                bls.step[i] = m;
             }
-            acc_mt_x(grad, Hm, u, NU, NU);
-            for (i = 0; i < NU; ++i) {
-                gmax = maxr(gmax, absr(grad[i]));
+            for (i = 0; i < NU; ++i) {          /* gmax: the largest rounding scale of grad */
+                real m = (real)MPC_BLS_EPS * absr(u[i]);
+                bls.grad[i] = (real)MPC_BLS_EPS * u[i];
+                for (r = 0; r < ND; ++r) {
+                    m += absr(mpc_bls_WT[r * NU + i]) * bls.step[r];
+                }
+                gmax = maxr(gmax, m);
             }
+            acc_mt_x(bls.grad, mpc_bls_WT, bls.r, ND, NU);
             for (i = 0; i < NU; ++i) {
-                if (fixed[i]) {
-                    const real w = u[i] <= mpc_u_min[i] ? grad[i] : -grad[i];
+                if (bls.fixed[i]) {
+                    const real w = bls.fixed[i] < 0 ? bls.grad[i] : -bls.grad[i];
                     if (leave < 0 || w < worst) {
                         worst = w;
                         leave = i;
                     }
                 }
             }
-            if (leave < 0 || worst >= (real)-1e-12 * ((real)1 + gmax)) {
+            if (leave < 0 || worst >= -(real)MPC_BLS_TOL * gmax) {
                 return;
             }
-            fixed[leave] = 0;
+            bls.fixed[leave] = 0;
         }
     }
 }
@@ -1368,7 +1634,6 @@ static void box_least_squares(const real g[NU], real u[NU])
  * closest achievable torque (metric Ed'M Ed) within it. */
 static void input_target(const real tau[ND], real u[NU])
 {
-    real g[NU];
     int i, inside = 1;
     zero(u, NU);
     acc_mt_x(u, mpc_min_norm_T, tau, ND, NU);
@@ -1378,9 +1643,7 @@ static void input_target(const real tau[ND], real u[NU])
     if (inside) {
         return;
     }
-    zero(g, NU);
-    sub_mt_x(g, mpc_bls_WT, tau, ND, NU);
-    box_least_squares(g, u);
+    box_least_squares(tau, u);
 }
 
 /* Record the command sent now (deviation) and advance every delay's estimate by one step with
@@ -1411,9 +1674,14 @@ static void commit(const real u_dev[NU])
     }
 }
 
+/* mpc_step's work vectors: static, so its stack stays within the solver's bound */
+static struct {
+    real innov[NX], x[NX], xn[NX], tau[ND], x_abs[NX], w[NX], e[NX], ar[NX], rp[NX], u_dev[NU];
+} sx;
+
 static void commit_output(void)
 {
-    real u_dev[NU];
+    real *const u_dev = sx.u_dev;
     int i;
     for (i = 0; i < NU; ++i) {
         u_dev[i] = ws.u_out[i] - mpc_u_trim[i];
@@ -1426,7 +1694,7 @@ int mpc_step_trace(const mpc_float y[MPC_NX], const mpc_float ref[MPC_NXH],
                    mpc_float *cost_trace, int cost_trace_len)
 {
     const real limit = (real)MPC_INPUT_LIMIT;
-    real innov[NX], x[NX], xn[NX], tau[ND], x_abs[NX];
+    real *const innov = sx.innov, *const x = sx.x, *const xn = sx.xn, *const tau = sx.tau, *const x_abs = sx.x_abs;
     const real *zsel;
     int k, i, h, best, delay, status, valid = y && ref;
     for (i = 0; valid && i < NX; ++i) {
@@ -1465,7 +1733,8 @@ int mpc_step_trace(const mpc_float y[MPC_NX], const mpc_float ref[MPC_NXH],
         }
         if (NH > 1) {
             /* the innovation's nu' S^-1 nu into this delay's score */
-            real w[NX], q = (real)0;
+            real *const w = sx.w;
+            real q = (real)0;
             zero(w, NX);
             acc_mt_x(w, mpc_innov_weight, innov, NX, NX);
             for (i = 0; i < NX; ++i) {
@@ -1512,7 +1781,7 @@ int mpc_step_trace(const mpc_float y[MPC_NX], const mpc_float ref[MPC_NXH],
     for (k = H - 1; k >= 0; --k) {
         /* tau_k = torque_ls (r_{k+1} - A r_k) - d, deviations; tau_0 repeats tau_1 */
         const int kk = k > 0 ? k : (H > 1 ? 1 : 0);
-        real e[NX], ar[NX], rp[NX];
+        real *const e = sx.e, *const ar = sx.ar, *const rp = sx.rp;
         for (i = 0; i < NX; ++i) {
             rp[i] = kk > 0 ? ref[(kk - 1) * NX + i] - mpc_x_trim[i] : (real)0;
         }
