@@ -177,7 +177,12 @@ def switch_margin(nx: int, forget: float) -> float:
 
 
 BLS_REG = 1e-9   # the input target's least-norm tie-break, relative to trace(T'WT)/nu
-BLS_TOL = 64 * float(np.finfo(np.float64).eps)   # its multiplier test, relative to the terms' size (float32: 64 FLT_EPSILON)
+BLS_TOL_EPS = 64    # its multiplier test: this many machine epsilons of the terms' size
+
+
+def bls_tol(double: bool = True) -> float:
+    """The box least squares' multiplier tolerance for the float type (the C's BLS_TOL)."""
+    return BLS_TOL_EPS * float(np.finfo(np.float64 if double else np.float32).eps)
 
 
 @dataclass(frozen=True)
@@ -185,15 +190,13 @@ class TargetLs:
     """The input target's box least squares  min ½‖T u − τ‖²_W + ½ε‖u‖²  s.t. lo ≤ u ≤ hi
     (ε = BLS_REG·trace(TᵀWT)/nu: the closest achievable torque, then the least-norm forces), in the
     two forms its working sets are solved in.  With a free set F of at least nd inputs, the range
-    form: u_F = T_Fᵀ y with (T_F T_Fᵀ + εW⁻¹) y = r, rows scaled by D = 1/‖T_i‖ (Ts = D T,
-    Wi = ε D W⁻¹ D; nd×nd, conditioned like T's rows, not like TᵀWT + εI, whose ε-pivots float32
-    cannot resolve); with fewer, the nf×nf normal equations of H = TᵀWT + εI."""
+    form: u_F = T_Fᵀ y with (T_F T_Fᵀ + εW⁻¹) y = r (nd×nd, conditioned like T's rows, not like
+    TᵀWT + εI, whose ε-pivots float32 cannot resolve); with fewer, the nf×nf normal equations of
+    H = TᵀWT + εI."""
     T: np.ndarray        # nd×nu
     WT: np.ndarray       # nd×nu   W T
     H: np.ndarray        # nu×nu   TᵀWT + εI
-    Ts: np.ndarray       # nd×nu   D T
-    D: np.ndarray        # nd
-    Wi: np.ndarray       # nd×nd   ε D W⁻¹ D
+    Wi: np.ndarray       # nd×nd   ε W⁻¹
     eps: float
 
 
@@ -201,17 +204,17 @@ def target_ls(T: np.ndarray, W: np.ndarray, reg: float = BLS_REG) -> TargetLs:
     nu = T.shape[1]
     Hm = T.T @ W @ T
     eps = reg * float(np.trace(Hm)) / nu
-    D = 1.0 / np.linalg.norm(T, axis=1)
-    Wi = eps * (D[:, None] * np.linalg.inv(W) * D[None, :])
-    return TargetLs(T=T, WT=W @ T, H=Hm + eps * np.eye(nu), Ts=D[:, None] * T, D=D, Wi=0.5 * (Wi + Wi.T), eps=eps)
+    Wi = eps * np.linalg.inv(W)
+    return TargetLs(T=T, WT=W @ T, H=Hm + eps * np.eye(nu), Wi=0.5 * (Wi + Wi.T), eps=eps)
 
 
 def box_least_squares(ls: TargetLs, tau: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                      max_iter: int = 50, tol: float = BLS_TOL) -> np.ndarray:
+                      max_iter: int = 50, tol: float | None = None) -> np.ndarray:
     """min ½‖T u − τ‖²_W + ½ε‖u‖² s.t. lo ≤ u ≤ hi: a primal active-set method (exact at
     termination, at most ``max_iter`` working-set changes; the C runs the same bounded loop and
     the same forms, see :class:`TargetLs`).  Always returns a point inside the box."""
     nd, n = ls.T.shape
+    tol = bls_tol() if tol is None else tol
     u = np.clip(np.zeros(n), lo, hi)
     fixed = np.zeros(n, dtype=int)            # working set: +1 / -1 held at the upper / lower bound
     for _ in range(max_iter):
@@ -220,8 +223,8 @@ def box_least_squares(ls: TargetLs, tau: np.ndarray, lo: np.ndarray, hi: np.ndar
         if len(F):
             r = tau - ls.T[:, X] @ u[X]
             if len(F) >= nd:
-                Ts = ls.Ts[:, F]
-                target[F] = Ts.T @ np.linalg.solve(Ts @ Ts.T + ls.Wi, ls.D * r)
+                TF = ls.T[:, F]
+                target[F] = TF.T @ np.linalg.solve(TF @ TF.T + ls.Wi, r)
             else:
                 target[F] = np.linalg.solve(ls.H[np.ix_(F, F)], ls.WT[:, F].T @ r)
         step = target - u

@@ -31,11 +31,6 @@ def offset_for_config(config, prob) -> OffsetFreeData | None:
     return robot_offset_free_data(config, prob, settings_from_file(config.estimator))
 
 
-def bls_hessian(off: OffsetFreeData) -> np.ndarray:
-    """H = TᵀWT + εI of the input target's box least squares (:class:`codegen.estimator.TargetLs`)."""
-    return off.target_ls.H
-
-
 def offset_arrays(off: OffsetFreeData, P: str) -> list[dict]:
     """The const arrays ``<prefix>_step`` adds to <prefix>_data.c (layout: y += M'x, see render.py)."""
     nx, nd, nu = off.nx, off.nd, off.B.shape[1]
@@ -50,9 +45,7 @@ def offset_arrays(off: OffsetFreeData, P: str) -> list[dict]:
         ("bls_H", ls.H.ravel(), f"{P}_NU * {P}_NU", nu, "H = T'WT + eps I (W = Ed'M Ed): box least squares, < ND free"),
         ("bls_WT", ls.WT.ravel(), f"{P}_ND * {P}_NU", nu, "W T: box least squares gradient"),
         ("bls_T", ls.T.ravel(), f"{P}_ND * {P}_NU", nu, "T: rotor torque map"),
-        ("bls_Ts", ls.Ts.ravel(), f"{P}_ND * {P}_NU", nu, "D T, D = 1/|T_i|: box least squares range form, >= ND free"),
-        ("bls_D", ls.D, f"{P}_ND", None, "D: row scaling of the range form"),
-        ("bls_Wi", ls.Wi.ravel(), f"{P}_ND * {P}_ND", nd, "eps D W^-1 D: range form's regularisation"),
+        ("bls_Wi", ls.Wi.ravel(), f"{P}_ND * {P}_ND", nd, "eps W^-1: box least squares range form (>= ND free)"),
         ("d_limit", off.d_limit, f"{P}_ND", None, "box on the disturbance estimate, N m"),
         ("innov_weight", off.innov_weight.ravel(), f"{P}_NX * {P}_NX", nx,
          "S^-1, S = C P C' + V: innovation covariance (scores the delay hypotheses), row-major"),

@@ -24,7 +24,7 @@ from .condense import MpcProblem, condense, problem_from_config
 from .robot import ConfigError, RobotConfig
 from .targets import Target, check_horizon, get_target
 from .tune import choose_rho, choose_soft_weight, tuning_batch_size
-from .estimator import BLS_REG, DELAY_SCORE_WINDOW_S
+from .estimator import BLS_REG, BLS_TOL_EPS, DELAY_SCORE_WINDOW_S, bls_tol
 from .offset_step import offset_arrays, offset_document, offset_for_config, offset_note, settings_from_file
 from .output import check_out_dir, write_files
 from .problem_file import problem_document, problem_name
@@ -300,7 +300,7 @@ def render_context(source_name: str, prob: MpcProblem, data: AdmmData, target: T
         nu_packed=prob.nu * (prob.nu + 1) // 2, nx_packed=prob.nx * (prob.nx + 1) // 2, ts=prob.ts,
         settings=data.settings, rho_note=rho_note, cap_note=cap_note, arrays=arrays,
         fmt=lambda v: repr(float(v)), est=est, offset=offset, offset_note=offset_note,
-        delay_window_s=DELAY_SCORE_WINDOW_S, bls_reg=BLS_REG,
+        delay_window_s=DELAY_SCORE_WINDOW_S, bls_reg=BLS_REG, bls_tol=bls_tol(double), bls_tol_eps=BLS_TOL_EPS,
         u_lo="ws.lo_u[k * NU + i]" if est else f"{prefix}_u_min[i]",
         u_hi="ws.hi_u[k * NU + i]" if est else f"{prefix}_u_max[i]",
         u_shift=" + ws.ut[k * NU + i]" if est else "",

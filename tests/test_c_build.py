@@ -85,11 +85,11 @@ def test_data_is_const_and_carries_the_factorisation(generated, qp, prob, rng, t
     # factor H (2 nu nx + nx^2), the model and weights 4 nx^2 + 2 nx nu + nu^2, and vectors
     stored = sum(a.size for a in arrays.values())
     # with [estimator]: the Kalman gain nx (nx + nd), Ed', the torque map nx nd, the target maps
-    # (least-norm nd nu; the box least squares' W T, T, D T nd nu each, H nu^2, D nd, eps D W^-1 D
-    # nd^2), the estimate's box nd and the innovation weight S^-1 nx^2 that scores the delay band's
-    # observers (README, "Offset-free")
+    # (least-norm nd nu; the box least squares' W T and T nd nu each, H nu^2, eps W^-1 nd^2), the
+    # estimate's box nd and the innovation weight S^-1 nx^2 that scores the delay band's observers
+    # (README, "Offset-free")
     nd = 3 if "est_L_T" in arrays else 0
-    estimator = (nx * (nx + nd) + 2 * nd * nx + 4 * nd * nu + nu * nu + 2 * nd + nd * nd + nx * nx) if nd else 0
+    estimator = (nx * (nx + nd) + 2 * nd * nx + 3 * nd * nu + nu * nu + nd + nd * nd + nx * nx) if nd else 0
     # with the polish (host solvers): its free tail's cost-to-go H nx^2 (README, "The C API")
     polish_tail = H * nx * nx if s.polish is not None else 0
     assert stored == (L * H * (nu * nx + nu * nu) + H * (2 * nu * nx + nx * nx) + 4 * nx * nx + 2 * nx * nu

@@ -8,7 +8,7 @@ import pytest
 
 from codegen.admm import INVALID_INPUT, SOLVED
 from codegen.estimator import robot_offset_free_data
-from codegen.offset_step import StepTwin, bls_hessian, settings_from_file
+from codegen.offset_step import StepTwin, settings_from_file
 from codegen.render import GenerateOptions, generate
 from firmware_sim.sil.build import CompiledSolver
 
@@ -63,7 +63,7 @@ def test_step_matches_the_numpy_twin_over_a_flight(pair):
     # (the tiny N-regularisation of "closest torque, then least norm") amplifies the rounding
     # differences of the C's LDL' and numpy's LU: from the first such step on, the promise is
     # eps * cond(bls_H) on the command scale (and the estimator carries it on).
-    tol_bls = 64 * np.finfo(float).eps * np.linalg.cond(bls_hessian(off)) * np.abs(prob.u_max).max()
+    tol_bls = 64 * np.finfo(float).eps * np.linalg.cond(off.target_ls.H) * np.abs(prob.u_max).max()
     late = 0 if len(off.delays) == 1 else _true_delay(off)    # a band: measured late, to identify
     xs = [x] * (late + 1)
     for t, d, ref, noise in _flight(prob, off):
