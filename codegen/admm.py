@@ -83,11 +83,16 @@ class RiccatiFactor:
     K[k] (nu×nx) and Ginv[k] = (R' + BᵀS_{k+1}B)⁻¹ (nu×nu) for k = 0 … H−1; for a solve with a
     zero input term (the exact unconstrained optimum) also the closed loop Acl[k] = A − B K[k]
     (nx×nx) and LbT[k] = B Ginv[k] (nx×nu), so that d_k = LbT[k]ᵀ s and s ← h + Acl[k]ᵀ s.
+    V[k] = AᵀS_{k+2}Acl[k+1] (0 at k = H−1) is x_{k+1}'s cost-to-go from the stages above, so that
+    S_{k+1} = stage + V[k]: where the polish's LQ problem is the unconstrained one from a stage on
+    (its free tail, codegen/polish.py), those stages take this factor and the stage below starts
+    from V.
     """
     K: np.ndarray
     Ginv: np.ndarray
     Acl: np.ndarray
     LbT: np.ndarray
+    V: np.ndarray | None = None
 
 
 def riccati_factor(A: np.ndarray, B: np.ndarray, stage: np.ndarray, terminal: np.ndarray,
@@ -98,6 +103,7 @@ def riccati_factor(A: np.ndarray, B: np.ndarray, stage: np.ndarray, terminal: np
     Ginv = np.zeros((horizon, nu, nu))
     Acl = np.zeros((horizon, nx, nx))
     LbT = np.zeros((horizon, nx, nu))
+    V = np.zeros((horizon, nx, nx))
     S = terminal
     for k in range(horizon - 1, -1, -1):
         G = input_weight + B.T @ S @ B
@@ -107,9 +113,12 @@ def riccati_factor(A: np.ndarray, B: np.ndarray, stage: np.ndarray, terminal: np
         K[k] = Ginv[k] @ (B.T @ S @ A)
         Acl[k] = A - B @ K[k]
         LbT[k] = B @ Ginv[k]
-        S = stage + A.T @ S @ Acl[k]
-        S = 0.5 * (S + S.T)
-    return RiccatiFactor(K=K, Ginv=Ginv, Acl=Acl, LbT=LbT)
+        Vk = A.T @ S @ Acl[k]
+        Vk = 0.5 * (Vk + Vk.T)
+        if k > 0:
+            V[k - 1] = Vk
+        S = stage + Vk
+    return RiccatiFactor(K=K, Ginv=Ginv, Acl=Acl, LbT=LbT, V=V)
 
 
 @dataclass(frozen=True)

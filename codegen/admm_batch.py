@@ -17,7 +17,7 @@ from typing import Callable
 import numpy as np
 
 from .lq_batch import gamma_times_b, gamma_transpose_b, mtv, mv
-from .polish import free_tail, polish
+from .polish import polish
 
 SOLVED, MAX_ITER = 0, 1
 
@@ -179,7 +179,7 @@ def solve_batch(data, T: Tables, base, c, lo_u, hi_u, lo_x, hi_x, x, y_u, y_x, l
     pol_U, pol_X = x.copy(), Gx.copy()
     pol_yu, pol_yx, pol_prim, pol_dual = np.zeros_like(y_u), np.zeros_like(y_x), np.zeros(nb), np.zeros(nb)
     polished = np.zeros(nb, dtype=bool)
-    tail = free_tail(data) if s.polish is not None else None
+    tail = data.exact if s.polish is not None else None
 
     def try_polish(sel, warm=False):
         """Polish the samples ``sel`` (indices); the successful ones stop.  ``warm``: from the

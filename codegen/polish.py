@@ -27,9 +27,10 @@ multiplier) and the next pass re-solves, up to ``passes`` times.
 
 The recursion is the standard (not Joseph) form over each stage's free inputs.  Where every stage
 from some k on has every input free and no active state row (the free tail), the problem there is
-the unconstrained one, whose factor is the generator's data: those stages take its gains
-(:class:`FreeTail`).  The C also restarts a re-solve at the highest stage whose classes or
-multipliers changed, which gives the same bits as a full re-solve, so the twin need not.
+the unconstrained one, whose factor is the generator's data: those stages take its gains, and
+the stage below starts from its cost-to-go V (:class:`codegen.admm.RiccatiFactor`).  The C also
+restarts a re-solve at the highest stage whose classes or multipliers changed, which gives the
+same bits as a full re-solve, so the twin need not.
 
 Every function works on a batch of QPs at once (leading axis b): the generator's tuning solves
 hundreds together; the twin of the C is the batch of one.
@@ -37,10 +38,14 @@ hundreds together; the twin of the C is the batch of one.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .lq_batch import gamma_transpose_b
+
+if TYPE_CHECKING:
+    from .admm import RiccatiFactor
 
 
 @dataclass(frozen=True)
@@ -84,37 +89,11 @@ def polish_settings(prob, double: bool) -> PolishSettings:
                           tol_x=tol * float(np.min(prob.x_max - prob.x_min)), tol_y=POLISH_TOL_Y[double])
 
 
-@dataclass(frozen=True)
-class FreeTail:
-    """The exact unconstrained factor (codegen.admm.RiccatiFactor of P alone) where the polish's
-    LQ problem is the unconstrained one: from a stage on to the horizon's end every input free and
-    no state row active.  There the gains are the data's K, d_k = −LbT_kᵀ s and s ← c̃ + Acl_kᵀ s,
-    and the stage below starts from S = W̃ + V[k]: the C and the twin skip the online
-    factorisation of those stages."""
-    K: np.ndarray          # (H, nu, nx)
-    LbT: np.ndarray        # (H, nx, nu): B G_k⁻¹
-    Acl: np.ndarray        # (H, nx, nx): A − B K_k
-    V: np.ndarray          # (H, nx, nx): A'S_{k+1}Acl_{k+1}, X_k's cost-to-go from the stages above (0 at H−1)
-
-
-def free_tail(data) -> FreeTail:
-    """The FreeTail of an AdmmData (its exact factor and weights)."""
-    ex, A = data.exact, data.prob.A
-    H, nx = ex.K.shape[0], A.shape[0]
-    V = np.zeros((H, nx, nx))
-    S = data.terminal2
-    for k in range(H - 1, 0, -1):
-        Vk = A.T @ S @ ex.Acl[k]
-        V[k - 1] = 0.5 * (Vk + Vk.T)
-        S = data.stage2 + V[k - 1]
-    return FreeTail(K=ex.K, LbT=ex.LbT, Acl=ex.Acl, V=V)
-
-
 def polish_arrays(data, P: str) -> list[dict]:
     """The const array the polish adds to <prefix>_data.c (none without a polish)."""
     if data.settings.polish is None:
         return []
-    return [dict(name="V_tail", values=free_tail(data).V.ravel(), size_expr=f"{P}_H * {P}_NX * {P}_NX",
+    return [dict(name="V_tail", values=data.exact.V.ravel(), size_expr=f"{P}_H * {P}_NX * {P}_NX",
                  row=data.prob.nx, doc="polish free tail: A'S_{k+1}Acl_{k+1} of the exact factor per stage "
                                        "(X_k's unconstrained cost-to-go from the stages above; 0 at k = H-1)")]
 
@@ -139,7 +118,7 @@ def classify(lo_u, hi_u, lo_x, hi_x, z_u, z_x, y_u, y_x):
     return iu.astype(np.int8), ix.astype(np.int8)
 
 
-def equality_solve(A, B, W, R, c, iu, ix, lam, lo_u, hi_u, lo_x, hi_x, w, rho, tail: FreeTail | None = None):
+def equality_solve(A, B, W, R, c, iu, ix, lam, lo_u, hi_u, lo_x, hi_x, w, rho, tail: RiccatiFactor | None = None):
     """The LQ problems with the classes as equalities, Riccati factorised for each active set
     (the standard form over each stage's free inputs, as the C's polish_solve; with ``tail`` the
     free tail's stages from the exact factor, as the C).  Returns (U, X)."""
@@ -204,7 +183,7 @@ def _bmax(a):
 
 
 def polish(A, B, W, R, c, lo_u, hi_u, lo_x, hi_x, w, z_u, z_x, y_u, y_x, settings: PolishSettings,
-           q_norm, warm: bool = False, tail: FreeTail | None = None) -> PolishResult:
+           q_norm, warm: bool = False, tail: RiccatiFactor | None = None) -> PolishResult:
     """Classify from the iterates, then up to ``settings.passes`` checked equality solves; a QP
     whose check passed keeps that pass's answer (later passes do not touch it).  ``warm``: the
     iterates are the shifted warm start, whose last dual stage is zero (no information; its primal

@@ -213,7 +213,7 @@ def test_equality_solve_is_the_constrained_lq_optimum(solver, with_tail):
     within cond(H_FF) * eps * |U| (what a backward-stable solve promises; measured 20-80x below).
     A wrong Schur complement, a fixed input not eliminated, or a wrong V_tail breaks this by orders."""
     from codegen.admm_batch import stage_weights
-    from codegen.polish import equality_solve, free_tail
+    from codegen.polish import equality_solve
     g, _ = solver
     data = build_admm_data(g.data.prob, g.data.settings)
     prob, s = data.prob, g.data.settings
@@ -221,7 +221,7 @@ def test_equality_solve_is_the_constrained_lq_optimum(solver, with_tail):
     rng = np.random.default_rng(5)
     nb = 12
     iu, ix, lam, c, lo_u, hi_u, lo_x, hi_x = _random_classes(prob, nb, rng)
-    tail = free_tail(data) if with_tail else None
+    tail = data.exact if with_tail else None
     U, X = equality_solve(prob.A, prob.B, W, R, c, iu, ix, lam, lo_u, hi_u, lo_x, hi_x, s.soft_weight,
                           s.polish.rho, tail)
     act = np.abs(ix) == 1
