@@ -45,9 +45,7 @@ extern const mpc_float mpc_min_norm_T[MPC_ND * MPC_NU];  /* least N-norm rotor f
 extern const mpc_float mpc_bls_H[MPC_NU * MPC_NU];  /* H = T'WT + eps I (W = Ed'M Ed): box least squares, < ND free */
 extern const mpc_float mpc_bls_WT[MPC_ND * MPC_NU];  /* W T: box least squares gradient */
 extern const mpc_float mpc_bls_T[MPC_ND * MPC_NU];  /* T: rotor torque map */
-extern const mpc_float mpc_bls_Ts[MPC_ND * MPC_NU];  /* D T, D = 1/|T_i|: box least squares range form, >= ND free */
-extern const mpc_float mpc_bls_D[MPC_ND];  /* D: row scaling of the range form */
-extern const mpc_float mpc_bls_Wi[MPC_ND * MPC_ND];  /* eps D W^-1 D: range form's regularisation */
+extern const mpc_float mpc_bls_Wi[MPC_ND * MPC_ND];  /* eps W^-1: box least squares range form (>= ND free) */
 extern const mpc_float mpc_d_limit[MPC_ND];  /* box on the disturbance estimate, N m */
 extern const mpc_float mpc_innov_weight[MPC_NX * MPC_NX];  /* S^-1, S = C P C' + V: innovation covariance (scores the delay hypotheses), row-major */
 

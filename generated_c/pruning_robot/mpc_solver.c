@@ -726,7 +726,8 @@ static int polish_changed(void)
 }
 
 /* The first stage of the free tail: from it to the horizon's end every input free and no state
- * row active, the unconstrained problem, whose factor is data (codegen/polish.py FreeTail). */
+ * row active, the unconstrained problem, whose factor is data (codegen/admm.py RiccatiFactor;
+ * its cost-to-go V is V_tail). */
 static int polish_tail_start(void)
 {
     int k, i;
@@ -1474,12 +1475,12 @@ void mpc_last_qp(mpc_float x0[MPC_NX], mpc_float u_target[MPC_N], mpc_float d[MP
  * (the closest achievable torque, then the least-norm forces; numpy twin:
  * codegen/estimator.box_least_squares) by a primal active-set method: at most
  * MPC_BLS_MAX_ITER working-set changes, always a point inside the box.  A working set with
- * at least ND free inputs is solved in range form, u_F = Ts_F' y with
- * (Ts_F Ts_F' + mpc_bls_Wi) y = D r (ND x ND, conditioned like T's rows: float32 resolves it,
- * while the eps-pivots of the normal equations it does not); one with fewer free inputs by the
+ * at least ND free inputs is solved in range form, u_F = T_F' y with
+ * (T_F T_F' + mpc_bls_Wi) y = r, r = tau - T_x u_x (ND x ND, conditioned like T's rows: float32
+ * resolves it, while the eps-pivots of the normal equations it does not); one with fewer free inputs by the
  * normal equations of mpc_bls_H.  Its work arrays are static (stack). */
 static struct {
-    real target[NU], step[NU], grad[NU], M[NU * NU], rhs[NU], r[ND];
+    real target[NU], step[NU], grad[NU], M[NU * NU], rhs[NU], r[ND], r_size[ND];
     int fixed[NU], idx[NU];      /* working set: +1 / -1 held at the upper / lower bound */
 } bls;
 
@@ -1502,11 +1503,11 @@ static int bls_free_optimum(const real tau[ND], const real u[NU], int nf)
             for (j = 0; j < ND; ++j) {
                 real v = mpc_bls_Wi[i * ND + j];
                 for (r = 0; r < nf; ++r) {
-                    v += mpc_bls_Ts[i * NU + bls.idx[r]] * mpc_bls_Ts[j * NU + bls.idx[r]];
+                    v += mpc_bls_T[i * NU + bls.idx[r]] * mpc_bls_T[j * NU + bls.idx[r]];
                 }
                 bls.M[i * NU + j] = v;
             }
-            bls.rhs[i] = mpc_bls_D[i] * bls.r[i];
+            bls.rhs[i] = bls.r[i];
         }
         if (!ldl_solve(bls.M, ND, bls.rhs, 1)) {
             return 0;
@@ -1514,7 +1515,7 @@ static int bls_free_optimum(const real tau[ND], const real u[NU], int nf)
         for (r = 0; r < nf; ++r) {
             real v = (real)0;
             for (i = 0; i < ND; ++i) {
-                v += mpc_bls_Ts[i * NU + bls.idx[r]] * bls.rhs[i];
+                v += mpc_bls_T[i * NU + bls.idx[r]] * bls.rhs[i];
             }
             bls.target[bls.idx[r]] = v;
         }
@@ -1595,20 +1596,20 @@ static void box_least_squares(const real tau[ND], real u[NU])
         {
             real gmax = (real)0, worst = (real)0;
             int leave = -1;
-            for (i = 0; i < ND; ++i) {          /* r = T u - tau; step = |T||u| + |tau| */
+            for (i = 0; i < ND; ++i) {          /* r = T u - tau, r_size = |T||u| + |tau| */
                 real v = -tau[i], m = absr(tau[i]);
                 for (r = 0; r < NU; ++r) {
                     v += mpc_bls_T[i * NU + r] * u[r];
                     m += absr(mpc_bls_T[i * NU + r] * u[r]);
                 }
                 bls.r[i] = v;
-                bls.step[i] = m;
+                bls.r_size[i] = m;
             }
             for (i = 0; i < NU; ++i) {          /* gmax: the largest rounding scale of grad */
                 real m = (real)MPC_BLS_EPS * absr(u[i]);
                 bls.grad[i] = (real)MPC_BLS_EPS * u[i];
                 for (r = 0; r < ND; ++r) {
-                    m += absr(mpc_bls_WT[r * NU + i]) * bls.step[r];
+                    m += absr(mpc_bls_WT[r * NU + i]) * bls.r_size[r];
                 }
                 gmax = maxr(gmax, m);
             }
