@@ -186,6 +186,7 @@ class SolveResult:
     objective: float            # eq (9) cost of the returned sequence
     cost_trace: list[float] = field(default_factory=list)   # eq (9) cost of every iterate
     iterates: list[np.ndarray] = field(default_factory=list)  # x after every iteration (debug)
+    polish_passes: int = 0      # checked exact solves run (each priced as polish.pass_cost iterations)
 
 
 class AdmmReference:
@@ -275,7 +276,7 @@ class AdmmReference:
         self.x, self.y_u, self.y_x, self.level = out.x[0], out.y_u[0], out.y_x[0], int(out.level[0])
         self.dual_evaluations += int(out.dual_evaluations[0])
         self.polish_attempts += int(out.polish_attempts[0])
-        status, iterations = int(out.status[0]), int(out.iterations[0])
+        status, iterations, passes = int(out.status[0]), int(out.iterations[0]), int(out.polish_passes[0])
         prim, dual, accepted = float(out.prim[0]), float(out.dual[0]), bool(out.accepted[0])
         Gx_exact = out.Gx[0]
         self.warm = True
@@ -286,7 +287,7 @@ class AdmmReference:
             # hide as a saturated command) gives the safe command and clears the warm start
             self.reset()
             return SolveResult(u=d.safe_u.copy(), U=np.tile(d.safe_u, (H, 1)), status=NUMERICAL_ERROR,
-                               iterations=iterations, prim_res=0.0, dual_res=0.0, objective=0.0)
+                               iterations=iterations, prim_res=0.0, dual_res=0.0, objective=0.0, polish_passes=passes)
         if not np.all(np.isfinite(self.x)):
             return numerical_error()
         U_abs = U + p.u_trim if offset is None else np.clip((U + self.ut) + p.u_trim, p.u_min + p.u_trim,
@@ -296,4 +297,5 @@ class AdmmReference:
         if not (np.isfinite(cost) and np.isfinite(prim) and np.isfinite(dual)):
             return numerical_error()
         return SolveResult(u=U_abs[0].copy(), U=U_abs, status=status, iterations=iterations,
-                           prim_res=float(prim), dual_res=float(dual), objective=cost, cost_trace=result_trace)
+                           prim_res=float(prim), dual_res=float(dual), objective=cost, cost_trace=result_trace,
+                           polish_passes=passes)

@@ -140,6 +140,7 @@ class BatchOutcome:
     level: np.ndarray; status: np.ndarray; iterations: np.ndarray         # noqa: E702
     prim: np.ndarray; dual: np.ndarray; accepted: np.ndarray              # noqa: E702  accepted: shortcut
     dual_evaluations: np.ndarray; polish_attempts: np.ndarray             # noqa: E702
+    polish_passes: np.ndarray                                             # noqa: E702
 
 
 def solve_batch(data, T: Tables, base, c, lo_u, hi_u, lo_x, hi_x, x, y_u, y_x, level, warm,
@@ -180,13 +181,26 @@ def solve_batch(data, T: Tables, base, c, lo_u, hi_u, lo_x, hi_x, x, y_u, y_x, l
     pol_yu, pol_yx, pol_prim, pol_dual = np.zeros_like(y_u), np.zeros_like(y_x), np.zeros(nb), np.zeros(nb)
     polished = np.zeros(nb, dtype=bool)
     tail = data.exact if s.polish is not None else None
+    # the budget in iterations (the C's ws.work): one per iteration, pass_cost per polish pass; the
+    # iterations stop at `stop`, which keeps the reserve for the attempt at the cap
+    kappa = s.polish.pass_cost if s.polish is not None else 0
+    stop = s.max_iter - (s.polish.reserve if s.polish is not None else 0)
+    work, passes = np.zeros(nb, dtype=int), np.zeros(nb, dtype=int)
+    tried = np.full(nb, -1)
 
-    def try_polish(sel, warm=False):
-        """Polish the samples ``sel`` (indices); the successful ones stop.  ``warm``: from the
-        shifted warm start, before any iteration."""
+    def try_polish(sel, limit, warm=False):
+        """Polish the samples ``sel`` (indices) within ``limit``; the successful ones stop.
+        ``warm``: from the shifted warm start, before any iteration."""
+        if kappa:
+            sel = sel[work[sel] + kappa <= limit]      # an attempt needs at least one pass
+            if sel.size == 0:
+                return
         attempts[sel] += 1
+        allow = (limit - work[sel]) // kappa if kappa else None
         r = polish(A, B, W, data.input2, c[sel], lo_u[sel], hi_u[sel], lo_x[sel], hi_x[sel], s.soft_weight,
-                   z_u[sel], z_x[sel], y_u[sel], y_x[sel], s.polish, q_norm[sel], warm=warm, tail=tail)
+                   z_u[sel], z_x[sel], y_u[sel], y_x[sel], s.polish, q_norm[sel], warm=warm, tail=tail, allow=allow)
+        passes[sel] += r.passes
+        work[sel] += kappa * r.passes
         good = sel[r.ok]
         pol_U[good], pol_X[good] = r.U[r.ok], r.X[r.ok]
         pol_yu[good], pol_yx[good] = r.y_u[r.ok], r.y_x[r.ok]
@@ -196,8 +210,11 @@ def solve_batch(data, T: Tables, base, c, lo_u, hi_u, lo_x, hi_x, x, y_u, y_x, l
     if s.polish is not None:
         sel = np.flatnonzero(run & warm)
         if sel.size:
-            try_polish(sel, warm=True)      # the warm start's active set, before any iteration
+            try_polish(sel, stop, warm=True)      # the warm start's active set, before any iteration
+            tried[sel] = 0
     next_polish = np.zeros(nb, dtype=int)
+    last = work >= stop
+    run &= ~last
     a = s.alpha
     for it in range(1, s.max_iter + 1):
         idx = np.flatnonzero(run)          # only the samples still iterating do work
@@ -222,6 +239,9 @@ def solve_batch(data, T: Tables, base, c, lo_u, hi_u, lo_x, hi_x, x, y_u, y_x, l
         y_x[idx] = yx + rho_x * (v_x - z_xn)
         x[idx], Gx[idx], z_u[idx], z_x[idx] = xi, Gxi, z_un, z_xn
         iterations[idx] = it
+        work[idx] += 1
+        lst = work[idx] >= stop if s.polish is not None else np.full(idx.size, it == s.max_iter)
+        last[idx] = lst
         ni = idx.size
         flat = lambda a_: np.abs(a_).reshape(ni, -1).max(axis=1)   # noqa: E731
         pr = np.maximum(flat(xi - z_un), flat(Gxi - z_xn))
@@ -229,10 +249,11 @@ def solve_batch(data, T: Tables, base, c, lo_u, hi_u, lo_x, hi_x, x, y_u, y_x, l
         prim[idx] = pr
         if on_iteration is not None:
             on_iteration(x)
-        if it % s.check_interval == 0 or it == s.max_iter:
-            prim_ok = pr <= s.eps_abs + s.eps_rel * ps
+        check = (it % s.check_interval == 0) | lst
+        if check.any():
+            prim_ok = (pr <= s.eps_abs + s.eps_rel * ps) & check
             adapt = it % s.adapt_interval == 0
-            need = prim_ok | adapt | (it == s.max_iter)
+            need = prim_ok | (adapt & check) | lst
             if need.any():
                 sub = idx[need]
                 du, ds = dual_residual_b(data, W, x[sub], Gx[sub], y_u[sub], y_x[sub], q[sub], q_norm[sub])
@@ -245,33 +266,38 @@ def solve_batch(data, T: Tables, base, c, lo_u, hi_u, lo_x, hi_x, x, y_u, y_x, l
                 else:
                     sel = sub[conv & (it >= next_polish[sub])]
                     if sel.size:
-                        try_polish(sel)
-                        next_polish[sel[~polished[sel]]] = it + s.adapt_interval
+                        try_polish(sel, stop)
+                        failed = sel[~polished[sel]]
+                        next_polish[failed] = it + s.adapt_interval
+                        tried[failed] = it
                 if adapt and s.polish is not None:
                     # also at every rho step: the active set is often right long before eq (33)
                     # holds (measured: median 34 -> 25 iterations over the full state bounds)
                     sel = sub[run[sub] & (it >= next_polish[sub])]
                     if sel.size:
-                        try_polish(sel)
-                        next_polish[sel[~polished[sel]]] = it + s.adapt_interval
+                        try_polish(sel, stop)
+                        failed = sel[~polished[sel]]
+                        next_polish[failed] = it + s.adapt_interval
+                        tried[failed] = it
                 if adapt:
                     move = run[sub]
                     level[sub[move]] = adapt_level_b(level[sub[move]], s.rho_levels, pr[need][move], ps[need][move],
                                                      du[move], ds[move])
+        run[idx[lst]] = False               # the budget's last iteration ran
     if s.polish is not None:
-        # at the cap: one last attempt, unless the final iterate was just tried (a failed attempt at
-        # iteration it sets next_polish = it + adapt_interval)
-        tried_last = next_polish == s.max_iter + s.adapt_interval
-        sel = np.flatnonzero(run & (iterations == s.max_iter) & ~tried_last)
+        # at the cap: one last attempt on what is left of the budget (its reserve at least), unless
+        # the final iterate was just tried
+        sel = np.flatnonzero(~polished & ~accepted & last & (tried != iterations))
         if sel.size:
-            try_polish(sel)
+            try_polish(sel, s.max_iter)
         m3 = polished[:, None, None]
         x, Gx = np.where(m3, pol_U, x), np.where(m3, pol_X, Gx)
         y_u, y_x = np.where(m3, pol_yu, y_u), np.where(m3, pol_yx, y_x)
         prim, dual = np.where(polished, pol_prim, prim), np.where(polished, pol_dual, dual)
         status[polished] = SOLVED
     return BatchOutcome(x=x, Gx=Gx, y_u=y_u, y_x=y_x, level=level, status=status, iterations=iterations,
-                        prim=prim, dual=dual, accepted=accepted, dual_evaluations=dual_ev, polish_attempts=attempts)
+                        prim=prim, dual=dual, accepted=accepted, dual_evaluations=dual_ev, polish_attempts=attempts,
+                        polish_passes=passes)
 
 
 def dual_residual_b(data, W, x, Gx, y_u, y_x, q, q_norm):

@@ -1,8 +1,15 @@
 """The iteration cap in time: MPC_MAX_ITER for a board from a run-time budget (issue 14).
 
 A board in codegen/targets.toml carries its clock and the generated solver's measured cost on it
-(SolverCost: instructions ~ fixed(H) + per_iteration(H) x iterations, fitted from PIL runs by
-`make target-costs`).  The cap is the largest iteration count whose modelled solve, with the
+(SolverCost: instructions ~ fixed(H) + per_iteration(H) x iterations + per_pass(H) x polish passes,
+fitted from PIL runs by `make target-costs`).  The cap is a budget in iterations: a polish pass is
+priced as POLISH_PASS_COST = ceil(per_pass / per_iteration) iterations of it (the C and its twin
+count both in ws.work and start a pass only while the budget can pay for it), and ADMM stops
+early enough that the iterate at the cap still gets a whole attempt (POLISH_PASSES passes, or as
+many as leave MIN_SANE_ITERATIONS to ADMM).  Measured on the M4F at H = 20, sawing flight, float32:
+a reserve of 2 passes left 4 take-off steps at the cap 3e-2 N off the optimum, a whole attempt none
+(worst 1.7e-4 N); fewer passes per attempt before the cap, to give ADMM more iterations, made it
+far worse (2.7 N: the class corrections find the active set, ADMM's extra iterations do not).  The cap is the largest iteration count whose modelled solve, with the
 fit's largest relative error added, fits in the budget's instructions at the board's clock
 (one instruction per cycle: instructions are a lower bound on cycles; the estimated cycles at
 the board's assumed cycles-per-instruction are stated beside it).  The host, and a board without
@@ -16,6 +23,7 @@ import math
 import textwrap
 from dataclasses import dataclass
 
+from .polish import POLISH_PASSES
 from .robot import ConfigError
 from .targets import Target
 
@@ -26,6 +34,9 @@ MIN_SANE_ITERATIONS = 10     # below this even a warm-started constrained solve 
 class IterationCap:
     max_iter: int
     note: tuple[str, ...]          # the arithmetic, for mpc_config.h
+    pass_cost: int = 0             # a polish pass in iterations of the cap (0: unpriced)
+    reserve: int = 0               # iterations kept for the attempt at the cap
+    polish: bool = False           # the board's solver polishes (its passes are priced)
 
 
 def _budget_name(budget_us: float | None, ts: float) -> str:
@@ -35,9 +46,11 @@ def _budget_name(budget_us: float | None, ts: float) -> str:
 
 
 def iteration_cap(target: Target, float_type: str, nx: int, nu: int, horizon: int, ts: float,
-                  robot_max_iter: int, budget_us: float | None = None, source: str = "") -> IterationCap:
+                  robot_max_iter: int, budget_us: float | None = None, source: str = "",
+                  polish: bool = True) -> IterationCap:
     """MPC_MAX_ITER for ``target`` and the note that explains it (ConfigError: a budget the target
-    cannot price, or one that leaves fewer than MIN_SANE_ITERATIONS iterations)."""
+    cannot price, or one that leaves fewer than MIN_SANE_ITERATIONS iterations).  ``polish``: the
+    solver may polish, if the target's cost prices its passes (False: it never does)."""
     if budget_us is not None and not (math.isfinite(budget_us) and budget_us > 0):
         raise ConfigError(f"--budget-us {budget_us:g}: must be a positive number of microseconds")
     cost = target.solver_cost(float_type)
@@ -70,6 +83,16 @@ def iteration_cap(target: Target, float_type: str, nx: int, nu: int, horizon: in
             f"a cap of {max(derived, 0)} iterations, below the {MIN_SANE_ITERATIONS} a sane solve needs: "
             "give a larger --budget-us or a shorter horizon")
     cap = min(derived, robot_max_iter)
+    per_pass = cost.per_pass_at(horizon) if polish else None
+    kappa = 0 if per_pass is None else max(1, math.ceil(per_pass / per_it))
+    kept = min(POLISH_PASSES, (cap - MIN_SANE_ITERATIONS) // kappa) if kappa else 0
+    reserve = kappa * kept
+    if kappa and kept < 1:
+        where = f"{source}: " if source else ""
+        raise ConfigError(
+            f"{where}{name} on {target.name} leaves a cap of {cap} iterations: with a polish pass at {kappa} of "
+            f"them kept for the attempt at the cap, below the {MIN_SANE_ITERATIONS} ADMM iterations a sane solve "
+            "needs: give a larger --budget-us or a shorter horizon")
     worst = margin * (fixed + cap * per_it)
     cycles = target.cpi * worst
     period_cycles = ts * target.clock_hz
@@ -84,6 +107,10 @@ def iteration_cap(target: Target, float_type: str, nx: int, nu: int, horizon: in
         f"  per iteration {cost.per_iteration[0]:.0f} + {cost.per_iteration[1]:.0f} H = {per_it:.0f} instructions.",
         f"cap = floor((budget / {margin:.3f} - fixed) / per iteration) = {derived}"
         + (f", at most the robot file's solver.max_iter {robot_max_iter}: {cap}." if derived > robot_max_iter else "."),
+        *([f"Polish passes: {per_pass:.0f} instructions each (make target-costs), priced as "
+           f"POLISH_PASS_COST = ceil({per_pass:.0f} / {per_it:.0f}) = {kappa} iterations of the cap; ADMM stops at "
+           f"{cap} - {reserve} = {cap - reserve} (POLISH_RESERVE: {kept} passes kept for the attempt at the cap)."]
+          if per_pass is not None else []),
         f"A solve at the cap: at most {worst:.0f} instructions (instructions are a lower bound on cycles).",
         f"Estimated cycles at {target.cpi:g} cycles per instruction: {cycles:.0f} = {1e6 * cycles / target.clock_hz:.0f} us,",
         f"  assumed because {target.cpi_note.rstrip('.')}.",
@@ -91,7 +118,8 @@ def iteration_cap(target: Target, float_type: str, nx: int, nu: int, horizon: in
         f"{100 * left:.0f} %" + (" (at the assumed CPI a solve at the cap overruns the period: give --budget-us "
                                   "the share the solver may take)." if left < 0 else "."),
     ]
-    return IterationCap(cap, tuple(wrapped for line in note for wrapped in _wrap(line)))
+    return IterationCap(cap, tuple(wrapped for line in note for wrapped in _wrap(line)), pass_cost=kappa,
+                        reserve=reserve, polish=per_pass is not None)
 
 
 def _wrap(line: str, width: int = 96) -> list[str]:

@@ -55,6 +55,8 @@ class PolishSettings:
     tol_u: float           # N: input bound violation accepted
     tol_x: float           # state units: state bound violation / active-row mismatch accepted
     tol_y: float           # relative: multiplier sign / stationarity tolerance, × the problem's scale
+    pass_cost: int = 0     # a pass's price in iterations of the cap (codegen/budget.py; 0: unpriced, the host)
+    reserve: int = 0       # iterations of the cap kept for the attempt at the cap (0 on the host)
 
 
 POLISH_PASSES = 8           # checked exact solves per attempt (AL refinements and class corrections)
@@ -107,6 +109,7 @@ class PolishResult:
     y_x: np.ndarray        # multipliers of the state rows
     prim: np.ndarray       # (b,) largest bound violation of the last pass (input N / state units)
     dual: np.ndarray       # (b,) largest stationarity residual on the free inputs
+    passes: np.ndarray     # (b,) passes run
 
 
 def classify(lo_u, hi_u, lo_x, hi_x, z_u, z_x, y_u, y_x):
@@ -183,12 +186,13 @@ def _bmax(a):
 
 
 def polish(A, B, W, R, c, lo_u, hi_u, lo_x, hi_x, w, z_u, z_x, y_u, y_x, settings: PolishSettings,
-           q_norm, warm: bool = False, tail: RiccatiFactor | None = None) -> PolishResult:
+           q_norm, warm: bool = False, tail: RiccatiFactor | None = None, allow=None) -> PolishResult:
     """Classify from the iterates, then up to ``settings.passes`` checked equality solves; a QP
     whose check passed keeps that pass's answer (later passes do not touch it).  ``warm``: the
     iterates are the shifted warm start, whose last dual stage is zero (no information; its primal
     repeats the stage before): the last stage's inputs take the classes of the stage before.
-    ``tail``: the free tail from the exact factor, as the C (None: every stage factorised)."""
+    ``tail``: the free tail from the exact factor, as the C (None: every stage factorised).
+    ``allow`` (b,): the passes each QP's budget can pay for (None: ``settings.passes``)."""
     s = settings
     nb = c.shape[0]
     iu, ix = classify(lo_u, hi_u, lo_x, hi_x, z_u, z_x, y_u, y_x)
@@ -196,9 +200,15 @@ def polish(A, B, W, R, c, lo_u, hi_u, lo_x, hi_x, w, z_u, z_x, y_u, y_x, setting
         iu[:, -1] = iu[:, -2]
     lam = np.where(np.abs(ix) == 1, y_x, 0.0)
     q_norm = np.broadcast_to(np.asarray(q_norm, dtype=float), (nb,))
-    out = None
-    todo = np.arange(nb)
-    for _ in range(s.passes):
+    allow = np.full(nb, s.passes) if allow is None else np.minimum(allow, s.passes)
+    out = PolishResult(np.zeros(nb, dtype=bool), np.zeros(z_u.shape), np.zeros(z_x.shape), np.zeros(z_u.shape),
+                       np.zeros(z_x.shape), np.zeros(nb), np.zeros(nb), np.zeros(nb, dtype=int))
+    todo = np.flatnonzero(allow > 0)
+    for p_ in range(s.passes):
+        todo = todo[allow[todo] > p_]
+        if todo.size == 0:
+            break
+        out.passes[todo] += 1
         ct, cu, cx = c[todo], iu[todo], ix[todo]
         lo_ut, hi_ut, lo_xt, hi_xt = lo_u[todo], hi_u[todo], lo_x[todo], hi_x[todo]
         U, X = equality_solve(A, B, W, R, ct, cu, cx, lam[todo], lo_ut, hi_ut, lo_xt, hi_xt, w, s.rho, tail)
@@ -223,9 +233,6 @@ def polish(A, B, W, R, c, lo_u, hi_u, lo_x, hi_x, w, z_u, z_x, y_u, y_x, setting
         finite = np.isfinite(U).reshape(todo.size, -1).all(axis=1) & np.isfinite(X).reshape(todo.size, -1).all(axis=1)
         ok = ((prim_u <= s.tol_u) & (prim_x <= s.tol_x) & (stat <= ty[:, 0, 0])
               & ~bad_u.reshape(todo.size, -1).any(axis=1) & ~bad_x.reshape(todo.size, -1).any(axis=1) & finite)
-        if out is None:
-            out = PolishResult(np.zeros(nb, dtype=bool), np.zeros((nb,) + U.shape[1:]), np.zeros((nb,) + X.shape[1:]),
-                               np.zeros((nb,) + U.shape[1:]), np.zeros((nb,) + X.shape[1:]), np.zeros(nb), np.zeros(nb))
         out.ok[todo], out.U[todo], out.X[todo] = ok, U, X
         out.y_u[todo], out.y_x[todo] = np.where(free, 0.0, yu), lam_new
         out.prim[todo], out.dual[todo] = np.maximum(prim_u, prim_x), stat
@@ -244,6 +251,4 @@ def polish(A, B, W, R, c, lo_u, hi_u, lo_x, hi_x, w, z_u, z_x, y_u, y_x, setting
         iu[todo], ix[todo] = cu, nx_
         lam[todo] = np.where(np.abs(nx_) == 1, lam_new, 0.0)
         todo = todo[~ok]
-        if todo.size == 0:
-            break
     return out

@@ -60,10 +60,12 @@ class GenerateOptions:
     prefix: str = "mpc"
     budget_us: float | None = None     # run-time budget of one solve on the board; None: one period Ts
     cap_in_time: bool = True           # False: the robot file's cap (make target-costs measures with it)
-    polish: bool | None = None         # None: the host's double solver polishes, a board's does not;
-    #                                    False: never (the float64 twin of a board's or a float32 solver)
+    polish: bool | None = None         # None: the host polishes, a board when its measured cost prices
+    #                                    the passes (codegen/budget.py); False: never
     polish_accepts: bool = True        # False: the polish runs but its check never passes (benchmark
     #                                    only: the cost of a solve that runs to the cap, polish included)
+    polish_pricing: tuple[int, int] | None = None   # (pass_cost, reserve) of another build's budget: the
+    #                                    float64 twin of a board's solver spends its cap as the board does
 
 
 # P_INPUT_LIMIT: at most this, whatever the problem (see input_limit).
@@ -118,9 +120,8 @@ def input_limit(prob: MpcProblem, double: bool, source: str = "") -> float:
 
 def solver_settings(config: RobotConfig, qp, double: bool, polish_allowed: bool = True) -> tuple[AdmmSettings, tuple[str, ...]]:
     """Settings from the robot file, with ρ and the soft weight chosen offline.  No polish when
-    not ``polish_allowed``: a board (its iteration cap in time, codegen/budget.py, prices
-    iterations only, so the polish waits until its cost is part of that model; README, "Polish")
-    and the float64 twin of a solver without one."""
+    not ``polish_allowed``: a board whose measured cost does not price polish passes
+    (codegen/budget.py), and the float64 twin of a solver without one."""
     s = config.solver
     base = AdmmSettings(rho_input=1e-2, rho_state=100.0, sigma=s.sigma, alpha=s.alpha,
                         eps_abs=s.eps_abs if double else s.eps_abs_float32,
@@ -205,10 +206,12 @@ def _rows(values: np.ndarray, row: int | None, double: bool) -> list[str]:
     return [", ".join(items[i:i + row]) + "," for i in range(0, len(items), row)]
 
 
-def memory_estimate(prob: MpcProblem, double: bool, levels: int = 5, offset=None, polish: bool = False) -> dict[str, int]:
+def memory_estimate(prob: MpcProblem, double: bool, levels: int = 5, offset=None, polish: bool = False,
+                    cache: bool = True) -> dict[str, int]:
     """Flash and RAM the solver will need (data + code estimate; workspace + stack); ``offset``:
     with <prefix>_step (its arrays, workspace and estimator state, templates/mpc_step.c.j2);
-    ``polish``: with the polish (its free tail's data and its workspace, templates/mpc_polish.c.j2)."""
+    ``polish``: with the polish (its free tail's data and its workspace, templates/mpc_polish.c.j2;
+    ``cache``: with its restart cache, the host's)."""
     size = 8 if double else 4
     nx, nu, H = prob.nx, prob.nu, prob.horizon
     L = levels
@@ -218,14 +221,16 @@ def memory_estimate(prob: MpcProblem, double: bool, levels: int = 5, offset=None
             + (3 + 3 * L) * nx + (6 + 2 * L) * nu)
     n, nxh = nu * H, nx * H
     work = 7 * n + 10 * nxh + nx + 1      # the ws struct of mpc_solver.c
-    if polish:      # V_tail (codegen/polish.py polish_arrays); gains, stored cost-to-go, multipliers, classes
+    if polish:      # V_tail (codegen/polish.py polish_arrays); gains, multipliers, classes, stage work
         data += H * nx * nx
-        work += n * nx + nxh * nx + 3 * nxh + n + 6 * nx * nx + (2 * (n + nxh) + size - 1) // size
+        work += n * nx + nxh + 6 * nx * nx + (n + nxh + size - 1) // size
+        if cache:   # the restart cache: stored cost-to-go, classes, multipliers; input multipliers
+            work += nxh * nx + 2 * nxh + n + (n + nxh + size - 1) // size
     if offset is not None:
         nd, nz = offset.nd, nx + offset.nd
         nh = len(offset.delays)             # one observer per delay of the band
         data += nx * nz + 2 * nd * nx + 2 * nd * nu + nu * nu + nd + nx * nx
-        work += 5 * n + nxh + nd + 1 + nh * (2 * nz + 1) + max(max(offset.delays), 1) * nu + 2
+        work += 3 * n + nxh + nd + 1 + nh * (2 * nz + 1) + max(max(offset.delays), 1) * nu + 2
     return {"flash_bytes": data * size + CODE_BYTES_ESTIMATE,
             "ram_bytes": work * size + 3 * max(n, nxh) * size + STACK_BYTES_ESTIMATE}
 
@@ -301,10 +306,14 @@ def render_context(source_name: str, prob: MpcProblem, data: AdmmData, target: T
         settings=data.settings, rho_note=rho_note, cap_note=cap_note, arrays=arrays,
         fmt=lambda v: repr(float(v)), est=est, offset=offset, offset_note=offset_note,
         delay_window_s=DELAY_SCORE_WINDOW_S, bls_reg=BLS_REG, bls_tol=bls_tol(double), bls_tol_eps=BLS_TOL_EPS,
-        u_lo="ws.lo_u[k * NU + i]" if est else f"{prefix}_u_min[i]",
-        u_hi="ws.hi_u[k * NU + i]" if est else f"{prefix}_u_max[i]",
+        u_lo=f"({prefix}_u_min[i] - ws.ut[k * NU + i])" if est else f"{prefix}_u_min[i]",
+        u_hi=f"({prefix}_u_max[i] - ws.ut[k * NU + i])" if est else f"{prefix}_u_max[i]",
         u_shift=" + ws.ut[k * NU + i]" if est else "",
         pol=data.settings.polish is not None,
+        # the polish's restart cache (a re-solve from the highest changed stage, same bits) costs
+        # H nx (nx + 1) reals of RAM: the host keeps it, a board (clock_hz) does without it, and
+        # its input multipliers then share ws.d, which no pass reads after its forward pass
+        pcache=not target.clock_hz, pyu="ws.pyu" if not target.clock_hz else "ws.d",
         sp=model_pattern(prob, data),
     )
 
@@ -338,14 +347,18 @@ def build(config: RobotConfig, options: GenerateOptions):
     prob = problem_from_config(config)          # small: the model and weights, O(H) nothing
     _check_fit(prob, target, double, config.solver.rho_levels, config.source)
     cap = (iteration_cap(target, float_type, prob.nx, prob.nu, prob.horizon, prob.ts, config.solver.max_iter,
-                         options.budget_us, config.source) if options.cap_in_time else
+                         options.budget_us, config.source, polish=options.polish is not False) if options.cap_in_time else
            IterationCap(config.solver.max_iter, ("from the robot file (solver.max_iter): generated to measure the "
                                                  "solver's cost (make target-costs), not from a budget.",)))
     with progress.stage("condense"):
         qp = condense(prob)
     with progress.stage("tune (rho, soft weight)"):
-        allowed = (not target.clock_hz) if options.polish is None else options.polish
+        # the host polishes; a board when its cost table prices the passes (codegen/budget.py)
+        allowed = (not target.clock_hz or cap.polish) if options.polish is None else options.polish
         settings, note = solver_settings(config, qp, double, polish_allowed=allowed)
+    pricing = options.polish_pricing or (cap.pass_cost, cap.reserve)
+    if settings.polish is not None and pricing[0]:
+        settings = replace(settings, polish=replace(settings.polish, pass_cost=pricing[0], reserve=pricing[1]))
     if settings.polish is not None and not options.polish_accepts:
         settings = replace(settings, polish=replace(settings.polish, tol_u=-1.0, tol_x=-1.0, tol_y=-1.0))
     with progress.stage("factorise"):
@@ -393,7 +406,7 @@ def write_solver(out_dir: str | Path, data: AdmmData, target: Target, double: bo
         "nx": prob.nx, "nu": prob.nu, "horizon": prob.horizon, "ts": prob.ts,
         "settings": asdict(data.settings), "rho_note": list(note), "max_iter_note": list(cap_note),
         "memory_estimate": memory_estimate(prob, double, data.settings.rho_levels, offset,
-                                           polish=data.settings.polish is not None),
+                                           polish=data.settings.polish is not None, cache=not target.clock_hz),
         "data_sha256": hashlib.sha256(rendered[data_name].encode()).hexdigest(),
     }
     if offset is not None:       # <prefix>_step exists (absent key: the plain solver, as before)

@@ -12,8 +12,9 @@ from .robot import ConfigError
 @dataclass(frozen=True)
 class SolverCost:
     """PIL-measured instructions of one solve on a board, for one float type and problem size:
-    instructions ~ fixed(H) + per_iteration(H) x iterations, each linear in the horizon H
-    (written by `make target-costs`, firmware_sim/pil/costs.py; never measured by `generate`)."""
+    instructions ~ fixed(H) + per_iteration(H) x iterations + per_pass(H) x polish passes, each
+    linear in the horizon H (written by `make target-costs`, firmware_sim/pil/costs.py; never
+    measured by `generate`).  Without per_pass the board's solver has no polish."""
     nx: int
     nu: int
     fixed: tuple[float, float]           # a + b H: a solve that iterates, apart from its iterations
@@ -21,12 +22,16 @@ class SolverCost:
     horizons: tuple[int, ...]            # the horizons measured
     solves: int                          # iterating solves the fit is over
     max_rel_error: float                 # largest |model - measured| / measured over them
+    per_pass: tuple[float, float] | None = None   # a + b H: one polish pass (None: not measured)
 
     def fixed_at(self, horizon: int) -> float:
         return self.fixed[0] + self.fixed[1] * horizon
 
     def per_iteration_at(self, horizon: int) -> float:
         return self.per_iteration[0] + self.per_iteration[1] * horizon
+
+    def per_pass_at(self, horizon: int) -> float | None:
+        return None if self.per_pass is None else self.per_pass[0] + self.per_pass[1] * horizon
 
 
 @dataclass(frozen=True)
@@ -58,7 +63,8 @@ def parse_targets(text: str) -> dict[str, Target]:
     out = {}
     for name, fields in raw.items():
         cost = tuple(sorted((ft, SolverCost(**{**c, "fixed": tuple(c["fixed"]), "per_iteration": tuple(c["per_iteration"]),
-                                             "horizons": tuple(c["horizons"])}))
+                                             "horizons": tuple(c["horizons"]),
+                                             "per_pass": tuple(c["per_pass"]) if "per_pass" in c else None}))
                             for ft, c in fields.pop("cost", {}).items()))
         out[name] = Target(name=name, **{**fields, "cflags": tuple(fields["cflags"]), "cost": cost})
     return out

@@ -17,6 +17,7 @@ import pytest
 
 import codegen.targets as targets_mod
 from codegen.budget import MIN_SANE_ITERATIONS, iteration_cap
+from codegen.polish import POLISH_PASSES
 from codegen.cli import main
 from codegen.robot import ConfigError
 from codegen.targets import parse_targets, targets_file
@@ -130,13 +131,40 @@ def test_fit_recovers_known_costs():
     rng = np.random.default_rng(3)
     horizons = (10, 20, 30)
     its = [rng.integers(0, 200, 40) for _ in horizons]
-    ins = [1000 + 500 * h + (300 + 40 * h) * k + 0.0 for h, k in zip(horizons, its)]
-    fit = fit_costs(horizons, ins, its)
+    pas = [rng.integers(0, 9, 40) for _ in horizons]
+    ins = [1000 + 500 * h + (300 + 40 * h) * k + (900 + 70 * h) * n + 0.0 for h, k, n in zip(horizons, its, pas)]
+    fit = fit_costs(horizons, ins, its, pas)
     np.testing.assert_allclose(fit["fixed"], [1000, 500], rtol=1e-9)
     np.testing.assert_allclose(fit["per_iteration"], [300, 40], rtol=1e-9)
-    assert fit["max_rel_error"] < 1e-12 and fit["solves"] == sum(int((k > 0).sum()) for k in its)
-    with pytest.raises(ValueError, match="too few iterating solves"):
-        fit_costs((10, 20), [np.ones(3), np.ones(3)], [np.zeros(3, int), np.zeros(3, int)])
+    np.testing.assert_allclose(fit["per_pass"], [900, 70], rtol=1e-9)
+    assert fit["max_rel_error"] < 1e-12
+    assert fit["solves"] == sum(int(((k > 0) | (n > 0)).sum()) for k, n in zip(its, pas))
+    with pytest.raises(ValueError, match="too few solves"):
+        fit_costs((10, 20), [np.ones(3), np.ones(3)], [np.zeros(3, int), np.zeros(3, int)],
+                  [np.zeros(3, int), np.zeros(3, int)])
+
+
+def test_polish_passes_are_priced_from_the_cost_data():
+    """With per_pass in the cost table the board polishes: a pass costs ceil(per_pass / per_iteration)
+    iterations of the same cap, and ADMM keeps a whole attempt's passes (or as many as leave
+    MIN_SANE_ITERATIONS to ADMM) for the attempt at the cap."""
+    text = targets_file().read_text(encoding="utf-8").split(BEGIN)[0]
+    m4f = parse_targets(text + OTHER_COST + "per_pass = [20000.0, 9000.0]\n")["cortex-m4f"]
+    for horizon in (8, 20):
+        cap = iteration_cap(m4f, "float", 6, 6, horizon, 0.01, 2000)
+        kappa = math.ceil((20000.0 + 9000.0 * horizon) / (5000.0 + 2500.0 * horizon))
+        assert cap.polish and cap.max_iter == expected_cap(0.01, 168e6, horizon)
+        kept = min(POLISH_PASSES, (cap.max_iter - MIN_SANE_ITERATIONS) // kappa)
+        assert kept >= 1 and cap.pass_cost == kappa and cap.reserve == kept * kappa
+        assert f"= {kappa} iterations of the cap" in " ".join(" ".join(cap.note).split())
+    off = iteration_cap(m4f, "float", 6, 6, 20, 0.01, 2000, polish=False)
+    assert (off.polish, off.pass_cost, off.reserve) == (False, 0, 0)
+    assert not iteration_cap(other_targets()["cortex-m4f"], "float", 6, 6, 20, 0.01, 2000).polish
+    # a budget whose cap the reserve would eat is refused, naming the polish
+    per_it = 5000.0 + 2500.0 * 20
+    tight = 1e6 * 1.08 * (30000 + 4000 * 20 + (MIN_SANE_ITERATIONS + 2.5) * per_it) / 168e6
+    with pytest.raises(ConfigError, match=r"kept for the attempt at the cap, below the 10 ADMM iterations"):
+        iteration_cap(m4f, "float", 6, 6, 20, 0.01, 2000, tight)
 
 
 def test_write_costs_rewrites_only_its_block(tmp_path):

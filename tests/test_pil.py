@@ -103,10 +103,11 @@ def test_target_commands_match_host(cross, samples, on_target, tuned_config, tmp
 
 
 def test_instruction_counts_are_deterministic(on_target, samples):
-    its, ins = on_target.record.iterations, on_target.instructions
-    same_work = ins[(its == 0) & ~samples.reset]      # warm-started, unconstrained optimum accepted
+    its, ins, passes = on_target.record.iterations, on_target.instructions, on_target.record.passes
+    shortcut = (its == 0) & (passes == 0)
+    same_work = ins[shortcut & ~samples.reset]        # warm-started, unconstrained optimum accepted
     assert same_work.size >= 3 and np.ptp(same_work) <= 1e-3 * same_work.min()
-    assert ins[its > 0].min() > same_work.max()       # every ADMM solve costs more than the shortcut
+    assert ins[~shortcut].min() > same_work.max()     # every ADMM or polished solve costs more than the shortcut
 
 
 def test_measured_cost_data_is_current(cross, on_target):
@@ -115,11 +116,16 @@ def test_measured_cost_data_is_current(cross, on_target):
     g, build = cross
     cost = g.target.solver_cost("float" if not build.layout.double else "double")
     assert cost is not None and (cost.nx, cost.nu) == (g.data.prob.nx, g.data.prob.nu)
-    its, ins = on_target.record.iterations, on_target.instructions
+    its, ins, passes = on_target.record.iterations, on_target.instructions, on_target.record.passes
     H = g.data.prob.horizon
-    model = cost.fixed_at(H) + cost.per_iteration_at(H) * its
-    rel = np.abs(model - ins)[its > 0] / ins[its > 0]
+    assert cost.per_pass is not None and g.data.settings.polish is not None     # the board polishes, priced
+    model = cost.fixed_at(H) + cost.per_iteration_at(H) * its + cost.per_pass_at(H) * passes
+    work = (its > 0) | (passes > 0)
+    rel = np.abs(model - ins)[work] / ins[work]
     assert rel.size >= 2 and rel.max() <= cost.max_rel_error, (rel, "run make target-costs")
+    # a pass is priced at least at what it costs, in iterations of the cap
+    assert g.data.settings.polish.pass_cost * cost.per_iteration_at(H) >= cost.per_pass_at(H)
+    np.testing.assert_array_less(its + g.data.settings.polish.pass_cost * passes, g.data.settings.max_iter + 1)
     # and the cap it derives keeps a solve at the cap within one control period of instructions
     assert (1 + cost.max_rel_error) * (cost.fixed_at(H) + g.data.settings.max_iter * cost.per_iteration_at(H)) \
         <= g.data.prob.ts * g.target.clock_hz

@@ -2,19 +2,20 @@
 codegen/targets.toml (the data the generator derives MPC_MAX_ITER from, codegen/budget.py).
 
 For each horizon H: generate the solver for the board with the robot file's cap (not one from a
-budget, so no solve is cut short), cross-compile it, and run on QEMU (-icount: instruction counts)
+budget, so no solve is cut short) and its polish, cross-compile it, and run on QEMU (-icount: instruction counts)
 the closed-loop states of the PIL samples in flight order, warm-started, and as many states of
 `mpcgen check`'s distribution (codegen.tune.sample_instances, seeded by H) each cold (reset before
 it): nearly all of those have active bounds, so the iteration counts spread.  One least-squares fit over every iterating
 solve of every horizon, in relative error:
 
-    instructions = (f0 + f1 H) + (p0 + p1 H) x iterations
+    instructions = (f0 + f1 H) + (p0 + p1 H) x iterations + (q0 + q1 H) x polish passes
 
-(the Riccati passes of one iteration and the fixed part, prologue, exact solve, shift, clamp,
-both run over the H stages).  The fit's largest relative error over those solves is recorded and
+(the Riccati passes of one iteration, the factorisation and KKT check of one polish pass and the
+fixed part, prologue, exact solve, shift, clamp, all run over the H stages).  The polish's
+class guesses are folded into its passes (an attempt runs at least one).  The fit's largest relative error over those solves is recorded and
 used by the generator as a margin: most of it is the stopping test's dual part (two adjoint
 passes), formed only on the iterations whose primal part passes, which the iteration count alone
-does not tell.  The solves that take the unconstrained shortcut (0 iterations)
+does not tell.  The solves that take the unconstrained shortcut (0 iterations, no pass)
 are cheaper than the fixed part and are not in the fit.
 """
 from __future__ import annotations
@@ -34,8 +35,8 @@ SAMPLES_PER_HORIZON = 60
 
 
 def measure(config, target_name: str, horizon: int, float_type: str, samples: int, work: Path,
-            say=lambda msg: None) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
-    """(instructions, iterations) of every solve on the board at ``horizon``, and (nx, nu)."""
+            say=lambda msg: None) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[int, int]]:
+    """(instructions, iterations, polish passes) of every solve on the board at ``horizon``, and (nx, nu)."""
     from codegen.render import GenerateOptions, generate  # noqa: PLC0415
     from codegen.tune import sample_instances  # noqa: PLC0415
 
@@ -46,7 +47,8 @@ def measure(config, target_name: str, horizon: int, float_type: str, samples: in
     cfg = config.replace("mpc", horizon=horizon)
     say(f"H={horizon}: generating for {target_name} ({float_type}, the robot file's cap)")
     g = generate(cfg, work / f"h{horizon}" / "solver",
-                 GenerateOptions(target=target_name, float_type=float_type, prefix=PREFIX, cap_in_time=False))
+                 GenerateOptions(target=target_name, float_type=float_type, prefix=PREFIX, cap_in_time=False,
+                                 polish=True))
     build = build_firmware(g.out_dir, work / f"h{horizon}" / "build")
     with load(g.out_dir) as host:      # the same C on the host flies the loop the states come from
         warm = closed_loop_samples(cfg, host.problem, host.solver, samples)
@@ -59,24 +61,28 @@ def measure(config, target_name: str, horizon: int, float_type: str, samples: in
                    reset=np.concatenate([warm.reset, cold.reset]), origin=warm.origin)
     say(f"H={horizon}: {len(both)} solves on QEMU {build.machine}")
     run = run_on_target(build, both)
-    return run.instructions.astype(float), run.record.iterations.astype(int), (g.data.prob.nx, g.data.prob.nu)
+    return (run.instructions.astype(float), run.record.iterations.astype(int), run.record.passes.astype(int),
+            (g.data.prob.nx, g.data.prob.nu))
 
 
-def fit_costs(horizons, instructions, iterations) -> dict:
-    """The joint least-squares fit over the iterating solves (iterations > 0) of every horizon."""
+def fit_costs(horizons, instructions, iterations, passes) -> dict:
+    """The joint least-squares fit over the solves that iterate or polish of every horizon."""
     H = np.concatenate([np.full(len(i), h, dtype=float) for h, i in zip(horizons, instructions)])
     ins = np.concatenate(instructions)
     its = np.concatenate(iterations).astype(float)
-    keep = its > 0
-    H, ins, its = H[keep], ins[keep], its[keep]
-    if len(set(H)) < 2 or len(ins) < 4 or any(len(set(its[H == h])) < 2 for h in set(H)):
-        raise ValueError("too few iterating solves with distinct iteration counts to fit the cost")
-    design = np.column_stack([np.ones_like(H), H, its, its * H])
+    pas = np.concatenate(passes).astype(float)
+    keep = (its > 0) | (pas > 0)
+    H, ins, its, pas = H[keep], ins[keep], its[keep], pas[keep]
+    if (len(set(H)) < 2 or len(ins) < 6 or any(len(set(its[H == h])) < 2 for h in set(H))
+            or any(len(set(pas[H == h])) < 2 for h in set(H))):
+        raise ValueError("too few solves with distinct iteration and polish-pass counts to fit the cost")
+    design = np.column_stack([np.ones_like(H), H, its, its * H, pas, pas * H])
     # in relative terms (rows divided by the measured count): a 2000-iteration solve must not
     # outweigh the 20- to 60-iteration solves the cap is about
     coef, *_ = np.linalg.lstsq(design / ins[:, None], np.ones_like(ins), rcond=None)
     rel = np.abs(design @ coef - ins) / ins
     return {"fixed": [float(coef[0]), float(coef[1])], "per_iteration": [float(coef[2]), float(coef[3])],
+            "per_pass": [float(coef[4]), float(coef[5])],
             "horizons": sorted(int(h) for h in set(H)), "solves": int(len(ins)),
             "max_rel_error": float(rel.max()), "rms_rel_error": float(np.sqrt(np.mean(rel ** 2))),
             "iterations_range": [int(its.min()), int(its.max())]}
@@ -105,6 +111,8 @@ def _table(target: str, float_type: str, c: dict) -> str:
              f"nu = {c['nu']}",
              f"fixed = [{num(c['fixed'][0])}, {num(c['fixed'][1])}]                # instructions: a + b H",
              f"per_iteration = [{num(c['per_iteration'][0])}, {num(c['per_iteration'][1])}]       # instructions: a + b H",
+             *([f"per_pass = [{num(c['per_pass'][0])}, {num(c['per_pass'][1])}]            # instructions: a + b H, one polish pass"]
+               if "per_pass" in c else []),
              f"horizons = [{', '.join(map(str, c['horizons']))}]",
              f"solves = {c['solves']}",
              f"max_rel_error = {c['max_rel_error']:.4f}"]
@@ -165,16 +173,18 @@ def main(argv: list[str] | None = None) -> int:
         with tempfile.TemporaryDirectory(prefix="mpcgen-costs-") as work:
             for name in names:
                 target = get_target(name)
-                ins, its, sizes = [], [], None
+                ins, its, pas, sizes = [], [], [], None
                 for h in horizons:
-                    i, k, sizes = measure(config, name, h, target.float, args.samples, Path(work) / name, say)
+                    i, k, n, sizes = measure(config, name, h, target.float, args.samples, Path(work) / name, say)
                     ins.append(i)
                     its.append(k)
-                fit = fit_costs(horizons, ins, its)
+                    pas.append(n)
+                fit = fit_costs(horizons, ins, its, pas)
                 measured[(name, target.float)] = {"nx": sizes[0], "nu": sizes[1], **fit}
                 print(f"target-costs: {name} {target.float}: instructions = {fit['fixed'][0]:.0f} + "
                       f"{fit['fixed'][1]:.0f} H + ({fit['per_iteration'][0]:.0f} + {fit['per_iteration'][1]:.0f} H) "
-                      f"x iterations over {fit['solves']} iterating solves at H = {args.horizons} "
+                      f"x iterations + ({fit['per_pass'][0]:.0f} + {fit['per_pass'][1]:.0f} H) x passes "
+                      f"over {fit['solves']} iterating or polishing solves at H = {args.horizons} "
                       f"(iterations {fit['iterations_range'][0]}..{fit['iterations_range'][1]}): largest error "
                       f"{100 * fit['max_rel_error']:.2f} %, rms {100 * fit['rms_rel_error']:.2f} %")
         write_costs(path, measured)

@@ -415,9 +415,9 @@ def format_report(report: SizeReport, bounds: Bounds) -> str:
 
 
 def cross_build(config, target_name: str, out_dir: str | Path, float_type: str | None = None,
-                echo: bool = False) -> tuple[FirmwareBuild, SizeReport]:
-    """Generate the solver for ``target_name`` into out_dir/solver, cross-compile it into
-    out_dir/build and measure it."""
+                echo: bool = False, **options) -> tuple[FirmwareBuild, SizeReport]:
+    """Generate the solver for ``target_name`` into out_dir/solver (``options``: more
+    GenerateOptions), cross-compile it into out_dir/build and measure it."""
     from codegen.render import GenerateOptions, generate  # noqa: PLC0415
     from codegen.targets import get_target  # noqa: PLC0415
 
@@ -426,7 +426,8 @@ def cross_build(config, target_name: str, out_dir: str | Path, float_type: str |
     out_dir = Path(out_dir)
     if re.search(r"\s", str(out_dir.resolve())):
         raise PilError(f"{out_dir}: make cannot build in a path with spaces; choose another folder")
-    g = generate(config, out_dir / "solver", GenerateOptions(target=target_name, float_type=float_type, prefix=PREFIX))
+    g = generate(config, out_dir / "solver", GenerateOptions(target=target_name, float_type=float_type, prefix=PREFIX,
+                                                             **options))
     build = build_firmware(g.out_dir, out_dir / "build", echo=echo)
     return build, size_report(build)
 

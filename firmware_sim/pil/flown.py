@@ -39,10 +39,12 @@ def flown_solver(config, target, float_type, build_dir, solver, say, host_cap: b
             host64 = flown.solver
         else:
             say("generating the float64 twin of the solver (same problem and settings) for the reference")
-            # the flown solver's algorithm in double: no polish (neither a board's nor a float32
-            # solver has one), hence also its soft weight
+            # the flown controller in double: polished as the board's (same soft weight) and, with
+            # the board's cap, spending it as the board does (its passes priced alike)
+            pol = flown.settings.get("polish")
+            pricing = (pol["pass_cost"], pol["reserve"]) if pol and pol.get("pass_cost") and not host_cap else None
             twin = obtain(same_settings(config, flown.settings, keep_cap=host_cap), "double", tag="pil",
-                          polish=False)
+                          polish=pol is not None, polish_pricing=pricing)
             loaded.append(twin)
             if not same_problem(twin.problem, flown.problem):
                 raise ConfigError(f"{flown.folder}: its recorded robot file no longer gives its problem "

@@ -22,7 +22,7 @@
 
 #define PIL_VECTOR_MAGIC 0x56484950u    /* "PIHV" */
 #define PIL_RESULT_MAGIC 0x52484950u    /* "PIHR" */
-#define PIL_VERSION 1u
+#define PIL_VERSION 2u
 #define PIL_MODE_SOLVE 1u
 #define PIL_MODE_COUNT 2u
 #define PIL_MODE_STEP 3u
@@ -61,6 +61,8 @@ typedef struct {
     int32_t iterations;       /* info.iterations (solve mode) */
     uint32_t wraps;           /* SysTick wraps during the call: each stacked an interrupt
                                  frame on the measured call's stack */
+    int32_t passes;           /* info.polish_passes (solve mode) */
+    uint32_t pad;             /* keeps the floats 8-byte aligned */
     mpc_float u[MPC_NU];      /* first command, absolute */
     mpc_float objective;      /* info.objective */
 } pil_result;
@@ -113,6 +115,7 @@ static void store_measurement(uintptr_t sp, uint64_t t0, uint64_t t1, const mpc_
     store_ticks(t0, t1);
     result.status = info->status;
     result.iterations = info->iterations;
+    result.passes = info->polish_passes;
     result.objective = info->objective;
 }
 

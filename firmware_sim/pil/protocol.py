@@ -14,7 +14,7 @@ import numpy as np
 
 VECTOR_MAGIC = 0x56484950     # "PIHV"
 RESULT_MAGIC = 0x52484950     # "PIHR"
-VERSION = 1
+VERSION = 2
 MODE_SOLVE = 1
 MODE_COUNT = 2
 MODE_STEP = 3
@@ -45,7 +45,8 @@ def result_dtype(nu: int, double: bool, nd: int = 0) -> np.dtype:
     """pil_result; with ``nd`` > 0 pil_step_result (the result, then the estimate d[nd])."""
     f = _float(double)
     fields = [("ticks_lo", "<u4"), ("ticks_hi", "<u4"), ("stack_bytes", "<u4"), ("status", "<i4"),
-              ("iterations", "<i4"), ("wraps", "<u4"), ("u", f, (nu,)), ("objective", f)]
+              ("iterations", "<i4"), ("wraps", "<u4"), ("passes", "<i4"), ("pad", "<u4"),
+              ("u", f, (nu,)), ("objective", f)]
     return np.dtype(fields + ([("d", f, (nd,))] if nd else []))
 
 

@@ -95,12 +95,13 @@ class SolveRecord:
     u: "np.ndarray"             # (S, nu) first commands, absolute
     status: "np.ndarray"        # (S,)
     iterations: "np.ndarray"    # (S,)
+    passes: "np.ndarray | None" = None   # (S,) polish passes (the cap prices each, codegen/budget.py)
 
 
 def replay_on_host(solver, samples: Samples) -> SolveRecord:
     """The samples, same order and resets, on a host CompiledSolver."""
     import numpy as np  # noqa: PLC0415
-    u, status, its = [], [], []
+    u, status, its, passes = [], [], [], []
     for x0, ref, reset in zip(samples.x0, samples.ref, samples.reset):
         if reset:
             solver.reset()
@@ -108,7 +109,8 @@ def replay_on_host(solver, samples: Samples) -> SolveRecord:
         u.append(cmd)
         status.append(info.status)
         its.append(info.iterations)
-    return SolveRecord(u=np.array(u), status=np.array(status), iterations=np.array(its))
+        passes.append(info.polish_passes)
+    return SolveRecord(u=np.array(u), status=np.array(status), iterations=np.array(its), passes=np.array(passes))
 
 
 @dataclass(frozen=True)
@@ -136,7 +138,8 @@ def run_on_target(build, samples: Samples, timeout_s: float | None = None) -> Ta
     timeout = timeout_s if timeout_s is not None else 120.0 + 2.0 * len(samples)
     results, console = run_firmware(build.elf, build.machine, vectors, build.layout, len(samples), timeout)
     r = results.records
-    rec = SolveRecord(u=r["u"].astype(float), status=r["status"].astype(int), iterations=r["iterations"].astype(int))
+    rec = SolveRecord(u=r["u"].astype(float), status=r["status"].astype(int), iterations=r["iterations"].astype(int),
+                      passes=r["passes"].astype(int))
     return TargetRun(record=rec, instructions=results.instructions, stack_bytes=r["stack_bytes"].astype(int),
                      wraps=r["wraps"].astype(int), console=console)
 
@@ -262,7 +265,8 @@ def run_pil_experiment(config, target_name: str = "cortex-m4f", samples: int | N
         say(f"running sample {hard} to the iteration cap on QEMU")
         at_cap = instructions_at_cap(config, flown.settings, target.name, size.float_type, chosen, hard, digest,
                                      build_dir / "at_cap")
-        capped = np.flatnonzero(on_target.record.iterations >= at_cap["max_iter"])
+        from codegen.admm import MAX_ITER  # noqa: PLC0415
+        capped = np.flatnonzero((on_target.record.status == MAX_ITER) | (on_target.record.iterations >= at_cap["max_iter"]))
         if capped.size:       # a solve of the flown build itself reached the cap: its checks are all in it
             worst = int(capped[np.argmax(on_target.instructions[capped])])
             at_cap["flown_build_at_cap"] = {"sample": worst, "instructions": float(on_target.instructions[worst])}

@@ -4,11 +4,12 @@ full cost of one solve that runs to the iteration cap, and the error against the
 - scenario_samples: every step of a scenario's flight (or its first N), flown on the host with
   the float64 twin; the first solve cold, every later one warm-started from the one before, as in
   flight.
-- instructions_at_cap: the same problem generated with tolerances 0 and ρ fixed to the flown
-  folder's (identical data, checked by hash), cross-compiled, and run cold on the hardest sample
-  of the run (most iterations): it iterates to MPC_MAX_ITER and returns through the cap's path
-  (best in-bounds command), so its instruction count includes everything the solver computes at
-  the cap.
+- instructions_at_cap: the same problem generated with tolerances 0, ρ fixed to the flown
+  folder's (identical data, checked by hash) and a polish whose check never passes, cross-compiled,
+  and run cold on the hardest sample of the run (most iterations): every polish attempt runs all
+  the passes the budget pays for, ADMM runs to MPC_MAX_ITER - POLISH_RESERVE, and the solve returns
+  through the cap's path (best in-bounds command) with the whole budget spent, so its instruction
+  count includes everything the solver computes at the cap.
 - exact_error: the target's first commands against each step's exact optimum of the hard QP
   (DAQP, cross-checked by OSQP on the constrained steps; firmware_sim.bench.sequence)."""
 from __future__ import annotations
@@ -63,7 +64,9 @@ def instructions_at_cap(config, settings: dict, target_name: str, float_type: st
     from .cross import cross_build  # noqa: PLC0415
     from .runner import run_on_target  # noqa: PLC0415
 
-    build, _ = cross_build(cap_config(config, settings), target_name, out_dir, float_type)
+    polish = settings.get("polish")
+    build, _ = cross_build(cap_config(config, settings), target_name, out_dir, float_type,
+                           **({"polish_accepts": False} if polish else {"polish": False}))
     if context_of(build.solver_dir)["data_sha256"] != data_sha256:
         raise PilError("the iteration-cap build has different data from the flown solver")
     one = replace(samples, x0=samples.x0[index:index + 1], ref=samples.ref[index:index + 1],
@@ -71,9 +74,14 @@ def instructions_at_cap(config, settings: dict, target_name: str, float_type: st
     run = run_on_target(build, one)
     max_iter = int(context_of(build.solver_dir)["settings"]["max_iter"])
     its, status = int(run.record.iterations[0]), int(run.record.status[0])
-    if its != max_iter:
-        raise PilError(f"the iteration-cap build stopped after {its} of {max_iter} iterations")
+    passes = int(run.record.passes[0])
+    kappa = int(polish["pass_cost"]) if polish else 0
+    work = its + kappa * passes
+    if (work <= max_iter - kappa) if kappa else its != max_iter:
+        raise PilError(f"the iteration-cap build stopped after {its} iterations and {passes} polish passes "
+                       f"({work} of its budget of {max_iter})")
     return {"instructions": float(run.instructions[0]), "iterations": its, "max_iter": max_iter,
+            "polish_passes": passes, "budget_spent": work,
             "status": STATUS_NAMES.get(status, f"status_{status}"), "sample": index,
             "stack_bytes": int(run.stack_bytes[0]), "systick_wraps": int(run.wraps[0]),
             "stack_note": "painted on the target; SysTick interrupts that land during the solve (systick_wraps) "

@@ -57,6 +57,7 @@ void {p}_last_qp({p}_float *x0, {p}_float *u_target, {p}_float *d);
 typedef {f} {p}_float;
 typedef struct {{
     int status; int iterations; {p}_float prim_res; {p}_float dual_res; {p}_float objective;
+    int polish_passes;
 }} {p}_info;
 int {p}_solve(const {p}_float *x0, const {p}_float *ref, {p}_float *u, {p}_info *info);
 int {p}_solve_trace(const {p}_float *x0, const {p}_float *ref, {p}_float *u, {p}_info *info,
@@ -116,6 +117,7 @@ class SolveInfo:
     prim_res: float
     dual_res: float
     objective: float
+    polish_passes: int = 0      # checked exact solves run (the polish)
 
     @property
     def status_name(self) -> str:
@@ -166,7 +168,7 @@ class CompiledSolver:
         else:
             self._solve(self._ptr(x0), self._ptr(ref), self._ptr(self._u), self._info)
         i = self._info
-        info = SolveInfo(i.status, i.iterations, float(i.prim_res), float(i.dual_res), float(i.objective))
+        info = SolveInfo(i.status, i.iterations, float(i.prim_res), float(i.dual_res), float(i.objective), i.polish_passes)
         if trace:
             return self._u.astype(float), info, self._trace[:info.iterations].astype(float)
         return self._u.astype(float), info
@@ -192,7 +194,7 @@ class CompiledSolver:
         else:
             self._lib_step("step")(self._ptr(y), self._ptr(ref), self._ptr(self._u), self._info)
         i = self._info
-        info = SolveInfo(i.status, i.iterations, float(i.prim_res), float(i.dual_res), float(i.objective))
+        info = SolveInfo(i.status, i.iterations, float(i.prim_res), float(i.dual_res), float(i.objective), i.polish_passes)
         if trace:
             return self._u.astype(float), info, self._trace[:info.iterations].astype(float)
         return self._u.astype(float), info

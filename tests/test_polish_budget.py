@@ -1,0 +1,61 @@
+"""A board's polish inside its time cap: passes priced as iterations of MPC_MAX_ITER (codegen/budget.py).
+
+The C (built on the host from a folder generated for the Cortex-M7, double, so the numpy twin can
+match it bit for bit) against its twin, iteration for iteration and pass for pass, with budgets
+small enough that the cap binds; and the arithmetic's promise: iterations + POLISH_PASS_COST x
+passes never exceeds MPC_MAX_ITER, and ADMM stops POLISH_RESERVE early.
+"""
+import numpy as np
+import pytest
+
+from codegen.admm import MAX_ITER, SOLVED, AdmmReference
+from codegen.render import GenerateOptions, generate
+from codegen.tune import sample_instances
+from firmware_sim.sil.build import CompiledSolver
+
+
+def _states(prob, count):
+    """Hard states (check distribution) in pairs: cold, then warm from the same state nudged."""
+    out = []
+    for inst in sample_instances(prob, count, seed=57):
+        out.append((inst.x0 + prob.x_trim, inst.ref + prob.x_trim, True))
+        out.append((0.97 * inst.x0 + prob.x_trim, inst.ref + prob.x_trim, False))
+    return out
+
+
+@pytest.mark.parametrize("budget_us", [1500.0, 3000.0])
+def test_board_polish_matches_twin_within_the_budget(config, tmp_path, budget_us):
+    g = generate(config.replace("mpc", horizon=10), tmp_path / "m7",
+                 GenerateOptions(target="cortex-m7", budget_us=budget_us))
+    s = g.data.settings
+    assert s.polish is not None and s.polish.pass_cost >= 1
+    assert s.polish.reserve % s.polish.pass_cost == 0 and 1 <= s.polish.reserve // s.polish.pass_cost <= s.polish.passes
+    config_h = (g.out_dir / "mpc_config.h").read_text()
+    assert f"#define MPC_POLISH_PASS_COST {s.polish.pass_cost}" in config_h
+    assert f"#define MPC_MAX_ITER {s.max_iter}" in config_h
+    c = CompiledSolver(g.out_dir)
+    twin = AdmmReference(g.data)
+    prob = g.data.prob
+    stats = {"capped": 0, "passes": 0, "solved": 0}
+    for x0, ref, cold in _states(prob, 40):
+        if cold:
+            c.reset()
+            twin.reset()
+        u, info = c.solve(x0, ref)
+        res = twin.solve(x0, ref)
+        assert (info.status, info.iterations, info.polish_passes) == (res.status, res.iterations, res.polish_passes)
+        # the same bits but for rounding: an active state row's augmented-Lagrangian term (rho_p =
+        # 100 x the weights in double) amplifies a last-bit difference to ~1e-8 N (the host too)
+        assert np.abs(u - res.u).max() < 1e-6
+        work = info.iterations + s.polish.pass_cost * info.polish_passes
+        assert work <= s.max_iter                           # the budget holds, polish included
+        assert info.iterations <= s.max_iter - s.polish.reserve
+        assert info.status in (SOLVED, MAX_ITER)
+        assert np.all(u >= prob.u_min + prob.u_trim - 1e-12) and np.all(u <= prob.u_max + prob.u_trim + 1e-12)
+        stats["capped"] += info.status == MAX_ITER
+        stats["passes"] += info.polish_passes
+        stats["solved"] += info.status == SOLVED and info.iterations > 0
+    # the cases this is about ran: solves that polished after iterating, and solves the cap ended
+    assert stats["passes"] > 0 and stats["solved"] > 0
+    if budget_us == 1500.0:
+        assert stats["capped"] > 0
