@@ -160,16 +160,13 @@ def test_memory_placement_and_bounds(cross):
     assert sum(n for kind, n in symbols.values() if kind in "bB") == report.sections["bss"] == report.ram_bytes
 
 
-def test_mpcgen_pil_end_to_end(tmp_path, generated, capsys):
-    from codegen.robot import default_robot_path
-    s = generated.data.settings
-    text = default_robot_path().read_text()
-    robot = tmp_path / "robot.toml"
-    robot.write_text(re.sub(r"(?m)^rho\s*=.*$", f"rho = [{s.rho_input!r}, {s.rho_state!r}]", text))
+def test_mpcgen_pil_end_to_end(tmp_path, capsys):
+    # the shipped robot file as a user runs it: the board's own tuned rho (with the host double's
+    # rho, two cold float32 steps end at the cap 5.6 N off; README, "An iteration cap in time")
     parser = argparse.ArgumentParser()
     add_pil_arguments(parser)
     out = tmp_path / "pil.json"
-    args = parser.parse_args(["--robot", str(robot), "--mode", "solve", "--samples", "4", "--json", str(out)])
+    args = parser.parse_args(["--mode", "solve", "--samples", "4", "--json", str(out)])
     assert run_pil(args) == 0
     report = json.loads(out.read_text())
     assert report["passed"] and report["target"] == "cortex-m4f" and report["samples"] == 4
@@ -184,20 +181,15 @@ def test_mpcgen_pil_end_to_end(tmp_path, generated, capsys):
     assert "PASSED" in capsys.readouterr().out
 
 
-def test_mpcgen_pil_scenario_and_cost_at_the_cap(tmp_path, generated, capsys):
+def test_mpcgen_pil_scenario_and_cost_at_the_cap(tmp_path, capsys):
     """--scenario sawing: the flight's first steps in order (one cold start), the cost of one
-    solve run to the cap on the hardest sample (it really reaches MPC_MAX_ITER and costs more than
-    every solve of the run and at least the cap times the cheapest iteration seen), the same-float
-    host build bit for bit, and the error against the exact optimum within the tolerance."""
-    from codegen.robot import default_robot_path
-    s = generated.data.settings
-    robot = tmp_path / "robot.toml"
-    robot.write_text(re.sub(r"(?m)^rho\s*=.*$", f"rho = [{s.rho_input!r}, {s.rho_state!r}]",
-                            default_robot_path().read_text()))
+    solve run to the cap on the hardest sample (it really spends the whole budget, iterations and
+    priced polish passes, and costs more than every solve of the run), the same-float host build
+    bit for bit, and the error against the exact optimum within the tolerance."""
     parser = argparse.ArgumentParser()
     add_pil_arguments(parser)
     out = tmp_path / "pil.json"
-    args = parser.parse_args(["--robot", str(robot), "--mode", "solve", "--horizon", "10", "--scenario", "sawing", "--samples", "8",
+    args = parser.parse_args(["--mode", "solve", "--horizon", "10", "--scenario", "sawing", "--samples", "8",
                               "--json", str(out)])
     assert run_pil(args) == 0
     report = json.loads(out.read_text())
@@ -206,24 +198,17 @@ def test_mpcgen_pil_scenario_and_cost_at_the_cap(tmp_path, generated, capsys):
     its = np.array(report["per_sample"]["target_iterations"])
     ins = np.array(report["per_sample"]["instructions"])
     cap = report["at_cap"]
-    assert cap["iterations"] == cap["max_iter"] and cap["status"] == "max_iter"
+    assert cap["status"] == "max_iter" and cap["polish_passes"] > 0 and cap["pass_cost"] >= 1
+    assert 0 <= cap["max_iter"] - cap["budget_spent"] < cap["pass_cost"]     # the whole budget, to a pass
     assert its[cap["sample"]] == its.max() > 0
     # at least every flown solve (equal when a flown solve itself reached the board's derived cap)
     assert report["instructions_at_cap"] >= ins.max()
     lo, hi = its.argmin(), its.argmax()
     assert its[hi] > its[lo]
-    slope = (ins[hi] - ins[lo]) / (its[hi] - its[lo])          # instructions per extra iteration in this run
-    assert report["instructions_at_cap"] >= 0.5 * slope * cap["max_iter"]
     assert report["same_precision"]["identical_commands"] and report["same_precision"]["status_mismatches"] == 0
     ex = report["exact_optimum"]
     assert not ex["infeasible_samples"] and ex["constrained_samples"] > 0
-    if "flown_build_at_cap" not in cap:
-        assert ex["max_abs_diff"] <= 1e-2 and ex["commands_over_tolerance"] == 0
-    else:
-        # a flown solve stopped at the board's time-derived cap (cold sawing steps, H = 10: 67
-        # iterations on the M4F): its command is the best in-bounds iterate, not the optimum --
-        # measured 1.3e-2 N; closing that gap is issue 14's constrained-steps work
-        assert 0.0 <= ex["max_abs_diff"] < 5e-2
+    assert ex["max_abs_diff"] <= 1e-2 and ex["commands_over_tolerance"] == 0
     assert report["stack_bytes"] <= 1024 and cap["stack_bytes"] <= 1024     # painted, with interrupt frames
     assert "at the cap" in capsys.readouterr().out
 

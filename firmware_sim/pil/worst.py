@@ -81,7 +81,7 @@ def instructions_at_cap(config, settings: dict, target_name: str, float_type: st
         raise PilError(f"the iteration-cap build stopped after {its} iterations and {passes} polish passes "
                        f"({work} of its budget of {max_iter})")
     return {"instructions": float(run.instructions[0]), "iterations": its, "max_iter": max_iter,
-            "polish_passes": passes, "budget_spent": work,
+            "polish_passes": passes, "pass_cost": kappa, "budget_spent": work,
             "status": STATUS_NAMES.get(status, f"status_{status}"), "sample": index,
             "stack_bytes": int(run.stack_bytes[0]), "systick_wraps": int(run.wraps[0]),
             "stack_note": "painted on the target; SysTick interrupts that land during the solve (systick_wraps) "

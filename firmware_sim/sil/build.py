@@ -38,11 +38,14 @@ def _context(folder: Path) -> dict:
     return json.loads(files[0].read_text())
 
 
-def _cdef(prefix: str, double: bool, estimator: bool = False, latency_band: bool = False) -> str:
+def _cdef(prefix: str, double: bool, estimator: bool = False, latency_band: bool = False,
+          passes: bool = True) -> str:
     """The C declarations cffi binds; ``latency_band``: the folder's <prefix>_step identifies its
-    latency (<prefix>_delay_estimate; folders generated before it have no such symbol)."""
+    latency (<prefix>_delay_estimate; folders generated before it have no such symbol); ``passes``:
+    its info struct counts the polish passes (folders generated before it do not)."""
     f = "double" if double else "float"
     p = prefix
+    passes_field = "\n    int polish_passes;" if passes else ""
     step = f"""
 int {p}_step(const {p}_float *y, const {p}_float *ref, {p}_float *u, {p}_info *info);
 int {p}_step_trace(const {p}_float *y, const {p}_float *ref, {p}_float *u, {p}_info *info,
@@ -56,8 +59,7 @@ void {p}_last_qp({p}_float *x0, {p}_float *u_target, {p}_float *d);
     return f"""
 typedef {f} {p}_float;
 typedef struct {{
-    int status; int iterations; {p}_float prim_res; {p}_float dual_res; {p}_float objective;
-    int polish_passes;
+    int status; int iterations; {p}_float prim_res; {p}_float dual_res; {p}_float objective;{passes_field}
 }} {p}_info;
 int {p}_solve(const {p}_float *x0, const {p}_float *ref, {p}_float *u, {p}_info *info);
 int {p}_solve_trace(const {p}_float *x0, const {p}_float *ref, {p}_float *u, {p}_info *info,
@@ -80,7 +82,9 @@ def compile_solver(folder: str | Path, extra_cflags: tuple[str, ...] = ()):
         digest.update(path.read_bytes())
     flags = SIL_CFLAGS + tuple(extra_cflags)
     digest.update(" ".join(flags).encode())
-    digest.update(_cdef(prefix, double, "estimator" in ctx, "delay_band_steps" in ctx.get("estimator", {})).encode())
+    cdef = _cdef(prefix, double, "estimator" in ctx, "delay_band_steps" in ctx.get("estimator", {}),
+                 "polish_passes" in (folder / f"{prefix}_solver.h").read_text())
+    digest.update(cdef.encode())
     digest.update(sys.version.encode())
     key = digest.hexdigest()[:16]
     modname = f"_mpcsil_{prefix}_{key}"
@@ -89,7 +93,7 @@ def compile_solver(folder: str | Path, extra_cflags: tuple[str, ...] = ()):
     found = sorted(build_dir.glob(f"{modname}*.so"))
     if not found:
         ffi = cffi.FFI()
-        ffi.cdef(_cdef(prefix, double, "estimator" in ctx, "delay_band_steps" in ctx.get("estimator", {})))
+        ffi.cdef(cdef)
         ffi.set_source(modname, f'#include "{prefix}_solver.h"\n',
                        sources=[str(s) for s in sources], include_dirs=[str(folder)],
                        extra_compile_args=list(flags))
@@ -168,7 +172,7 @@ class CompiledSolver:
         else:
             self._solve(self._ptr(x0), self._ptr(ref), self._ptr(self._u), self._info)
         i = self._info
-        info = SolveInfo(i.status, i.iterations, float(i.prim_res), float(i.dual_res), float(i.objective), i.polish_passes)
+        info = SolveInfo(i.status, i.iterations, float(i.prim_res), float(i.dual_res), float(i.objective), getattr(i, "polish_passes", 0))
         if trace:
             return self._u.astype(float), info, self._trace[:info.iterations].astype(float)
         return self._u.astype(float), info
@@ -194,7 +198,7 @@ class CompiledSolver:
         else:
             self._lib_step("step")(self._ptr(y), self._ptr(ref), self._ptr(self._u), self._info)
         i = self._info
-        info = SolveInfo(i.status, i.iterations, float(i.prim_res), float(i.dual_res), float(i.objective), i.polish_passes)
+        info = SolveInfo(i.status, i.iterations, float(i.prim_res), float(i.dual_res), float(i.objective), getattr(i, "polish_passes", 0))
         if trace:
             return self._u.astype(float), info, self._trace[:info.iterations].astype(float)
         return self._u.astype(float), info
