@@ -155,7 +155,10 @@ def data_arrays(data: AdmmData, P: str) -> list[dict]:
     hi_abs = prob.u_max + prob.u_trim
     # Layout for speed (templates/mpc_solver.c.j2): every matrix-vector product runs over
     # contiguous rows, y += M'x (A for A'x, A_T for Ax), so no product needs a reduction; the
-    # symmetric weights and G^-1 are stored full for the same reason.
+    # symmetric weights are stored full for the same reason.  The ladder's G^-1 (most of the
+    # flash after K) is stored as its lower triangle: the same products in the same order
+    # (mpc_kernels.c.j2 acc_sym_packed), 15 of 36 numbers fewer per stage and level.
+    il = np.tril_indices(nu)
     spec = [
         ("A", prob.A.ravel(), f"{P}_NX * {P}_NX", nx, "discrete dynamics A (ZOH), row-major (for A'x)"),
         ("A_T", prob.A.T.ravel(), f"{P}_NX * {P}_NX", nx, "A' row-major, i.e. A by columns (for Ax)"),
@@ -166,9 +169,9 @@ def data_arrays(data: AdmmData, P: str) -> list[dict]:
         ("input2", data.input2.ravel(), f"{P}_NU * {P}_NU", nu, "2N, input weight (symmetric, full)"),
         ("K_admm", np.concatenate([f.K.ravel() for f in data.admm]), f"{P}_RHO_LEVELS * {P}_H * {P}_NU * {P}_NX", nx,
          "per rho level: Riccati gains K_k of K = P + sigma I + C' diag(rho) C, k = 0..H-1"),
-        ("Ginv_admm", np.concatenate([f.Ginv.ravel() for f in data.admm]),
-         f"{P}_RHO_LEVELS * {P}_H * {P}_NU * {P}_NU", nu,
-         "per rho level: (R' + B'S_{k+1}B)^-1 of the ADMM factor (symmetric, full), k = 0..H-1"),
+        ("Ginv_admm", np.concatenate([f.Ginv[:, il[0], il[1]].ravel() for f in data.admm]),
+         f"{P}_RHO_LEVELS * {P}_H * {P}_NU_PACKED", nu * (nu + 1) // 2,
+         "per rho level: (R' + B'S_{k+1}B)^-1 of the ADMM factor (symmetric: its lower triangle by rows), k = 0..H-1"),
         ("K_exact", data.exact.K.ravel(), f"{P}_H * {P}_NU * {P}_NX", nx,
          "Riccati gains of P alone (the exact unconstrained optimum)"),
         ("Acl_exact", data.exact.Acl.ravel(), f"{P}_H * {P}_NX * {P}_NX", nx,
@@ -217,7 +220,7 @@ def memory_estimate(prob: MpcProblem, double: bool, levels: int = 5, offset=None
     L = levels
     # data_arrays: A, A', 2M, 2L; B, B'; 2N; per level K_k, G_k^-1; exact K_k, Acl_k, B G_k^-1;
     # vectors: 2 state bounds + trim + 3 per level (state); 6 input vectors + 3 per level.
-    data = (4 * nx * nx + 2 * nx * nu + nu * nu + L * H * (nu * nx + nu * nu) + H * (2 * nu * nx + nx * nx)
+    data = (4 * nx * nx + 2 * nx * nu + nu * nu + L * H * (nu * nx + nu * (nu + 1) // 2) + H * (2 * nu * nx + nx * nx)
             + (3 + 3 * L) * nx + (6 + 2 * L) * nu)
     n, nxh = nu * H, nx * H
     work = 7 * n + 10 * nxh + nx + 1      # the ws struct of mpc_solver.c

@@ -90,18 +90,25 @@ def test_data_is_const_and_carries_the_factorisation(generated, qp, prob, rng, t
     # (README, "Offset-free")
     nd = 3 if "est_L_T" in arrays else 0
     estimator = (nx * (nx + nd) + 2 * nd * nx + 3 * nd * nu + nu * nu + nd + nd * nd + nx * nx) if nd else 0
-    # with the polish (host solvers): its free tail's cost-to-go H nx^2 (README, "The C API")
+    # with the polish: its free tail's cost-to-go H nx^2 (README, "The C API"); the ladder's G^-1
+    # as its lower triangle, nu (nu + 1) / 2 per stage and level
     polish_tail = H * nx * nx if s.polish is not None else 0
-    assert stored == (L * H * (nu * nx + nu * nu) + H * (2 * nu * nx + nx * nx) + 4 * nx * nx + 2 * nx * nu
+    assert stored == (L * H * (nu * nx + nu * (nu + 1) // 2) + H * (2 * nu * nx + nx * nx) + 4 * nx * nx + 2 * nx * nu
                       + nu * nu + (3 + 3 * L) * nx + (6 + 2 * L) * nu) + estimator + polish_tail
     assert stored < prob.n * prob.n                                  # never a dense n x n matrix
     A, B = arrays["A"].reshape(nx, nx), arrays["B"].reshape(nx, nu)
     assert np.array_equal(A, prob.A) and np.array_equal(B, prob.B)
     assert np.array_equal(arrays["A_T"].reshape(nx, nx), A.T) and np.array_equal(arrays["B_T"].reshape(nu, nx), B.T)
 
+    il = np.tril_indices(nu)
+
     def factor(prefix, level=0):
         k = arrays[f"K_{prefix}"].reshape(-1, H, nu, nx)[level]
-        gi = arrays["Ginv_admm"].reshape(L, H, nu, nu)[level] if prefix == "admm" else None
+        gi = None
+        if prefix == "admm":       # unpack the lower triangle, mirrored
+            low = np.zeros((H, nu, nu))
+            low[:, il[0], il[1]] = arrays["Ginv_admm"].reshape(L, H, -1)[level]
+            gi = low + np.swapaxes(np.tril(low, -1), 1, 2)
         acl = arrays["Acl_exact"].reshape(H, nx, nx) if prefix == "exact" else None
         lbt = arrays["LbT_exact"].reshape(H, nx, nu) if prefix == "exact" else None
         return RiccatiFactor(K=k, Ginv=gi, Acl=acl, LbT=lbt)
