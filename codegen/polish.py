@@ -25,6 +25,18 @@ a primal-dual active-set method does (a free input outside its bounds is fixed t
 input with a multiplier of the wrong sign is freed, a state row's class follows its position and
 multiplier) and the next pass re-solves, up to ``passes`` times.
 
+When a pass fails with the classes unchanged, only the active rows' multipliers are wrong.  With
+the classes fixed, λ → X(λ) − b is affine with a symmetric positive definite matrix S (the active
+rows' Schur complement), and the augmented-Lagrangian update λ += ρ_p (X − b) is a gradient step of
+size ρ_p on S λ = r: where S has a small eigenvalue σ it shrinks the error by 1/(1 + ρ_p σ) per
+pass, nothing at float32's small ρ_p (measured, heavy_saw H = 10: a weak direction with σ ≈ 1e-6,
+λ 0.7 off after 80 passes, the answer 4.6e-3 N off).  Those passes run conjugate gradients on
+S λ = r instead, two solves a step: a probe at λ + τ p gives S p = (r − (X_probe − b)) / τ (a matvec,
+not a candidate), the step's iterate is then solved and checked.  Its residual X − b is measured on
+a forced response recomputed by a compensated recursion (:func:`forced_response`, rounded once):
+the forward pass's own rounding (a few ulps of X, 2.6e-7 rad/s on that sample, above POLISH_TOL_X)
+would otherwise be the noise CG converges to.  The first pass of an attempt is unchanged.
+
 The recursion is the standard (not Joseph) form over each stage's free inputs.  Where every stage
 from some k on has every input free and no active state row (the free tail), the problem there is
 the unconstrained one, whose factor is the generator's data: those stages take its gains, and
@@ -55,6 +67,7 @@ class PolishSettings:
     tol_u: float           # N: input bound violation accepted
     tol_x: float           # state units: state bound violation / active-row mismatch accepted
     tol_y: float           # relative: multiplier sign / stationarity tolerance, × the problem's scale
+    tol_xr: float = 0.0    # relative: a state row's tolerance is at least this × its bound's magnitude
 
 
 POLISH_PASSES = 8           # checked exact solves per attempt (AL refinements and class corrections)
@@ -70,6 +83,11 @@ _FLT_EPS = float(np.finfo(np.float32).eps)
 # bound mismatch accepted, × the row's bound range: double 1e-9; float32 2.5 FLT_EPSILON (an active
 # state row's mismatch moves the inputs by about its size over |B|: 1e-6 of the range let 3e-2 N through)
 POLISH_TOL = {True: 1e-9, False: 2.5 * _FLT_EPS}
+# ... and at least 2 ulps of the row's own size (× max(|lo|, |hi|) of the shifted bounds): X and the
+# bound b are each resolved to half an ulp, so an exact answer can be that far off (measured,
+# heavy_saw H = 10, float32: 2 ulps of |b| = 1.42 at the exact multipliers, where POLISH_TOL_X is
+# 1.75 ulps); double: 2 DBL_EPSILON, below POLISH_TOL_X for any bound under 1e6
+POLISH_TOL_XR = {True: 2.0 * float(np.finfo(np.float64).eps), False: 2.0 * _FLT_EPS}
 # multiplier sign / stationarity, × the problem's scale: double 1e-9; float32 25 FLT_EPSILON, the
 # rounding of the adjoint recursion's terms with margin (measured: 1e-6 caps 5 % of the check samples
 # on rounding, 1e-5 accepts a wrong active set 8e-3 N off)
@@ -86,7 +104,8 @@ def polish_settings(prob, double: bool) -> PolishSettings:
     tol = POLISH_TOL[double]
     return PolishSettings(passes=POLISH_PASSES, rho=POLISH_RHO_FACTOR[double] * w,
                           tol_u=tol * float(np.max(prob.u_max - prob.u_min)),
-                          tol_x=tol * float(np.min(prob.x_max - prob.x_min)), tol_y=POLISH_TOL_Y[double])
+                          tol_x=tol * float(np.min(prob.x_max - prob.x_min)), tol_y=POLISH_TOL_Y[double],
+                          tol_xr=POLISH_TOL_XR[double])
 
 
 def polish_arrays(data, P: str) -> list[dict]:
@@ -178,6 +197,43 @@ def equality_solve(A, B, W, R, c, iu, ix, lam, lo_u, hi_u, lo_x, hi_x, w, rho, t
     return U, X
 
 
+def _two_sum(s, c, t):
+    """s + t = r + e exactly (Knuth's TwoSum, no branch); returns (r, c + e)."""
+    r = s + t
+    bb = r - s
+    return r, c + ((s - (r - bb)) + (t - bb))
+
+
+def forced_response(A, B, U):
+    """X = ΓU (x_0 = 0) by the recursion x+ = A x + B u with every row's sum compensated (TwoSum,
+    the state carried as a high and a low part) and each entry rounded once at the end: as
+    accurate as the products A x, B u (exact where an entry is 1), not a few ulps of X off as the
+    plain recursion.  The C's polish_forced: the same terms in the same order (A's columns, then
+    B's; an exactly zero entry adds an exact zero, which the C skips)."""
+    nb, H, nu = U.shape
+    nx = A.shape[0]
+    hi, lo = np.zeros((nb, nx)), np.zeros((nb, nx))
+    X = np.empty((nb, H, nx))
+    for k in range(H):
+        s, c = np.zeros((nb, nx)), np.zeros((nb, nx))
+        for j in range(nx):
+            s, c = _two_sum(s, c, A[:, j] * hi[:, j, None])
+            c = c + A[:, j] * lo[:, j, None]
+        for j in range(nu):
+            s, c = _two_sum(s, c, B[:, j] * U[:, k, j, None])
+        hi = s + c
+        lo = (s - hi) + c
+        X[:, k] = hi
+    return X
+
+
+def _seqsum(a):
+    """Σ over all but the batch axis, sequentially in row order (the C's loop; numpy's pairwise
+    sum would round differently)."""
+    flat = a.reshape(a.shape[0], -1)
+    return np.cumsum(flat, axis=1)[:, -1] if flat.shape[1] else np.zeros(a.shape[0])
+
+
 def _bmax(a):
     return np.abs(a).reshape(a.shape[0], -1).max(axis=1, initial=0.0)
 
@@ -196,15 +252,32 @@ def polish(A, B, W, R, c, lo_u, hi_u, lo_x, hi_x, w, z_u, z_x, y_u, y_x, setting
         iu[:, -1] = iu[:, -2]
     lam = np.where(np.abs(ix) == 1, y_x, 0.0)
     q_norm = np.broadcast_to(np.asarray(q_norm, dtype=float), (nb,))
-    out = None
+    out = PolishResult(np.zeros(nb, dtype=bool), np.zeros(z_u.shape), np.zeros(z_x.shape), np.zeros(z_u.shape),
+                       np.zeros(z_x.shape), np.zeros(nb), np.zeros(nb))
+    # conjugate gradients on the active rows' multipliers (module docstring), per QP: phase 0 none,
+    # 1 the next solve is the probe, 2 the step's iterate; acc: X from forced_response from the
+    # attempt's first failed pass with unchanged classes on
+    phase, acc = np.zeros(nb, dtype=np.int8), np.zeros(nb, dtype=bool)
+    p_dir, tau, rr, pr = np.zeros(z_x.shape), np.ones(nb), np.zeros(nb), np.zeros(nb)
     todo = np.arange(nb)
     for _ in range(s.passes):
         ct, cu, cx = c[todo], iu[todo], ix[todo]
         lo_ut, hi_ut, lo_xt, hi_xt = lo_u[todo], hi_u[todo], lo_x[todo], hi_x[todo]
         U, X = equality_solve(A, B, W, R, ct, cu, cx, lam[todo], lo_ut, hi_ut, lo_xt, hi_xt, w, s.rho, tail)
+        if acc[todo].any():
+            X = np.where(acc[todo][:, None, None], forced_response(A, B, U), X)
         act = np.abs(cx) == 1
         b_x = np.where(cx > 0, hi_xt, lo_xt)
-        lam_new = np.where(act, lam[todo] + s.rho * (X - b_x), np.where(cx == 2, w, np.where(cx == -2, -w, 0.0)))
+        g = np.where(act, X - b_x, 0.0)
+        probe = phase[todo] == 1
+        if probe.any():                    # S p = (r - g) / tau: the exact step along p, no check
+            sel = todo[probe]
+            pq = (pr[sel] - _seqsum(p_dir[sel] * g[probe])) / tau[sel]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                alpha = np.where(pq > 0.0, rr[sel] / pq, 0.0)
+            lam[sel] = np.where(act[probe], lam[sel] + (alpha - tau[sel])[:, None, None] * p_dir[sel], lam[sel])
+            phase[sel] = 2
+        lam_new = np.where(act, lam[todo] + s.rho * g, np.where(cx == 2, w, np.where(cx == -2, -w, 0.0)))
         grad = U @ R.T + gamma_transpose_b(A, B, np.einsum("kij,bkj->bki", W, X) + ct + lam_new)
         yu = -grad
         # the scale of the tolerances: not the violated rows' ±w (a large w would loosen them)
@@ -214,6 +287,7 @@ def polish(A, B, W, R, c, lo_u, hi_u, lo_x, hi_x, w, z_u, z_x, y_u, y_x, setting
         viol_u = np.where(free, np.maximum(U - hi_ut, lo_ut - U), 0.0)
         viol_x = np.where(cx == 0, np.maximum(X - hi_xt, lo_xt - X),
                           np.where(act, np.abs(X - b_x), np.where(cx == 2, hi_xt - X, X - lo_xt)))
+        tx = np.maximum(s.tol_x, s.tol_xr * np.maximum(np.abs(lo_xt), np.abs(hi_xt)))
         prim_u = viol_u.reshape(todo.size, -1).max(axis=1)
         prim_x = viol_x.reshape(todo.size, -1).max(axis=1)
         stat = _bmax(np.where(free, yu, 0.0))
@@ -221,28 +295,47 @@ def polish(A, B, W, R, c, lo_u, hi_u, lo_x, hi_x, w, z_u, z_x, y_u, y_x, setting
         bad_x = np.where(cx == 1, (lam_new < -ty) | (lam_new > w + ty),
                          np.where(cx == -1, (lam_new > ty) | (lam_new < -w - ty), False))
         finite = np.isfinite(U).reshape(todo.size, -1).all(axis=1) & np.isfinite(X).reshape(todo.size, -1).all(axis=1)
-        ok = ((prim_u <= s.tol_u) & (prim_x <= s.tol_x) & (stat <= ty[:, 0, 0])
-              & ~bad_u.reshape(todo.size, -1).any(axis=1) & ~bad_x.reshape(todo.size, -1).any(axis=1) & finite)
-        if out is None:
-            out = PolishResult(np.zeros(nb, dtype=bool), np.zeros((nb,) + U.shape[1:]), np.zeros((nb,) + X.shape[1:]),
-                               np.zeros((nb,) + U.shape[1:]), np.zeros((nb,) + X.shape[1:]), np.zeros(nb), np.zeros(nb))
-        out.ok[todo], out.U[todo], out.X[todo] = ok, U, X
-        out.y_u[todo], out.y_x[todo] = np.where(free, 0.0, yu), lam_new
-        out.prim[todo], out.dual[todo] = np.maximum(prim_u, prim_x), stat
+        ok = ((prim_u <= s.tol_u) & (viol_x <= tx).reshape(todo.size, -1).all(axis=1) & (stat <= ty[:, 0, 0])
+              & ~bad_u.reshape(todo.size, -1).any(axis=1) & ~bad_x.reshape(todo.size, -1).any(axis=1) & finite & ~probe)
+        chk = todo[~probe]
+        out.ok[todo] = ok
+        out.U[chk], out.X[chk] = U[~probe], X[~probe]
+        out.y_u[chk], out.y_x[chk] = np.where(free, 0.0, yu)[~probe], lam_new[~probe]
+        out.prim[chk], out.dual[chk] = np.maximum(prim_u, prim_x)[~probe], stat[~probe]
         # primal-dual active-set corrections for the next pass
         tu = s.tol_u
         cu = np.where(free & (U > hi_ut + tu), 1, np.where(free & (U < lo_ut - tu), -1, cu))
         cu = np.where(bad_u, 0, cu)
-        tx = s.tol_x
         nx_ = cx.copy()
         nx_ = np.where((cx == 0) & (X > hi_xt + tx), 1, nx_)
         nx_ = np.where((cx == 0) & (X < lo_xt - tx), -1, nx_)
         nx_ = np.where(bad_x & (cx * lam_new < -ty), 0, np.where(bad_x, 2 * cx, nx_))
         nx_ = np.where((cx == 2) & (X < hi_xt - tx), 1, nx_)
         nx_ = np.where((cx == -2) & (X > lo_xt + tx), -1, nx_)
-        # an active row keeps its refined multiplier, one that was violated starts at ±w, a new one at 0
-        iu[todo], ix[todo] = cu, nx_
-        lam[todo] = np.where(np.abs(nx_) == 1, lam_new, 0.0)
+        changed = ((cu != iu[todo]).reshape(todo.size, -1).any(axis=1)
+                   | (nx_ != cx).reshape(todo.size, -1).any(axis=1))
+        # a checked pass: an active row keeps its refined multiplier, one that was violated starts
+        # at ±w, a new one at 0; the classes unchanged: the next CG step from the solved multipliers
+        m = ~probe & ~ok
+        iu[todo[m]], ix[todo[m]] = cu[m], nx_[m]
+        lam[todo[m]] = np.where(np.abs(nx_[m]) == 1, lam_new[m], 0.0)
+        phase[todo[m & changed]] = 0
+        step = m & ~changed
+        if step.any():
+            sel, gs = todo[step], g[step]
+            lam_s = lam[sel] - s.rho * gs                      # the solved multipliers (the check added rho g)
+            gg = _seqsum(gs * gs)
+            cont = (phase[sel] != 0) & (rr[sel] > 0.0) & (gg <= rr[sel])    # restart where the residual grew
+            with np.errstate(divide="ignore", invalid="ignore"):
+                beta = np.where(cont, gg / np.where(cont, rr[sel], 1.0), 0.0)
+            p_new = gs + beta[:, None, None] * p_dir[sel]
+            pmax = _bmax(p_new)
+            go = pmax > 0.0                                    # g = 0: the failure is not the multipliers'
+            t = np.maximum(1.0, _bmax(np.where(act[step], lam_s, 0.0))) / np.where(go, pmax, 1.0)
+            p_dir[sel], rr[sel], pr[sel], tau[sel] = p_new, gg, _seqsum(p_new * gs), t
+            lam[sel] = np.where(go[:, None, None] & act[step], lam_s + t[:, None, None] * p_new, lam[sel])
+            phase[sel] = np.where(go, 1, 0)
+            acc[sel] = True
         todo = todo[~ok]
         if todo.size == 0:
             break

@@ -347,7 +347,8 @@ def build(config: RobotConfig, options: GenerateOptions):
         allowed = (not target.clock_hz) if options.polish is None else options.polish
         settings, note = solver_settings(config, qp, double, polish_allowed=allowed)
     if settings.polish is not None and not options.polish_accepts:
-        settings = replace(settings, polish=replace(settings.polish, tol_u=-1.0, tol_x=-1.0, tol_y=-1.0))
+        settings = replace(settings, polish=replace(settings.polish, tol_u=-1.0, tol_x=-1.0, tol_y=-1.0,
+                                                          tol_xr=-1.0))
     with progress.stage("factorise"):
         data = build_admm_data(prob, replace(settings, max_iter=cap.max_iter))
     return prob, data, target, double, note, cap.note
