@@ -312,6 +312,11 @@ def polish(A, B, W, R, c, lo_u, hi_u, lo_x, hi_x, w, z_u, z_x, y_u, y_x, setting
         nx_ = np.where(bad_x & (cx * lam_new < -ty), 0, np.where(bad_x, 2 * cx, nx_))
         nx_ = np.where((cx == 2) & (X < hi_xt - tx), 1, nx_)
         nx_ = np.where((cx == -2) & (X > lo_xt + tx), -1, nx_)
+        # in the CG passes the classes are judged at converged multipliers: while an active row
+        # misses its bound, an iterate's multiplier signs and bound violations are transient
+        hold = acc[todo] & (np.where(act, viol_x > tx, False)).reshape(todo.size, -1).any(axis=1)
+        cu = np.where(hold[:, None, None], iu[todo], cu)
+        nx_ = np.where(hold[:, None, None], cx, nx_)
         changed = ((cu != iu[todo]).reshape(todo.size, -1).any(axis=1)
                    | (nx_ != cx).reshape(todo.size, -1).any(axis=1))
         # a checked pass: an active row keeps its refined multiplier, one that was violated starts
