@@ -68,6 +68,7 @@ class PolishSettings:
     tol_x: float           # state units: state bound violation / active-row mismatch accepted
     tol_y: float           # relative: multiplier sign / stationarity tolerance, × the problem's scale
     tol_xr: float = 0.0    # relative: a state row's tolerance is at least this × its bound's magnitude
+    cg: bool = False       # the multipliers by CG when a pass fails with the classes unchanged
 
 
 POLISH_PASSES = 8           # checked exact solves per attempt (AL refinements and class corrections)
@@ -88,6 +89,10 @@ POLISH_TOL = {True: 1e-9, False: 2.5 * _FLT_EPS}
 # heavy_saw H = 10, float32: 2 ulps of |b| = 1.42 at the exact multipliers, where POLISH_TOL_X is
 # 1.75 ulps); double: 2 DBL_EPSILON, below POLISH_TOL_X for any bound under 1e6
 POLISH_TOL_XR = {True: 2.0 * float(np.finfo(np.float64).eps), False: 2.0 * _FLT_EPS}
+# the multipliers' CG where ρ_p is small (float32); at double's ρ_p = 100 w the AL step already
+# shrinks the error by 1/(1 + ρ_p σ) per pass, and the CG's probes would spend passes the class
+# corrections need (measured, double, check --state-range 1.0 --samples 500: 29 capped with it, 24 without)
+POLISH_CG = {True: False, False: True}
 # multiplier sign / stationarity, × the problem's scale: double 1e-9; float32 25 FLT_EPSILON, the
 # rounding of the adjoint recursion's terms with margin (measured: 1e-6 caps 5 % of the check samples
 # on rounding, 1e-5 accepts a wrong active set 8e-3 N off)
@@ -105,7 +110,7 @@ def polish_settings(prob, double: bool) -> PolishSettings:
     return PolishSettings(passes=POLISH_PASSES, rho=POLISH_RHO_FACTOR[double] * w,
                           tol_u=tol * float(np.max(prob.u_max - prob.u_min)),
                           tol_x=tol * float(np.min(prob.x_max - prob.x_min)), tol_y=POLISH_TOL_Y[double],
-                          tol_xr=POLISH_TOL_XR[double])
+                          tol_xr=POLISH_TOL_XR[double], cg=POLISH_CG[double])
 
 
 def polish_arrays(data, P: str) -> list[dict]:
@@ -283,6 +288,10 @@ def polish(A, B, W, R, c, lo_u, hi_u, lo_x, hi_x, w, z_u, z_x, y_u, y_x, setting
         # the scale of the tolerances: not the violated rows' ±w (a large w would loosen them)
         scale = np.maximum.reduce([q_norm[todo], _bmax(np.where(act, lam_new, 0.0)), _bmax(yu), np.ones(todo.size)])
         ty = (s.tol_y * scale)[:, None, None]
+        # a fixed input's multiplier sign at the input multipliers' own scale: the active state rows'
+        # lam (8.8e3 on a default-robot sample at the full state bounds) would pass a fixed input whose
+        # multiplier has the wrong sign by 2e-2, an answer 7.7e-2 N off (float32, with the CG)
+        ty_u = (s.tol_y * np.maximum.reduce([q_norm[todo], _bmax(yu), np.ones(todo.size)]))[:, None, None]
         free = cu == 0
         viol_u = np.where(free, np.maximum(U - hi_ut, lo_ut - U), 0.0)
         viol_x = np.where(cx == 0, np.maximum(X - hi_xt, lo_xt - X),
@@ -291,7 +300,7 @@ def polish(A, B, W, R, c, lo_u, hi_u, lo_x, hi_x, w, z_u, z_x, y_u, y_x, setting
         prim_u = viol_u.reshape(todo.size, -1).max(axis=1)
         prim_x = viol_x.reshape(todo.size, -1).max(axis=1)
         stat = _bmax(np.where(free, yu, 0.0))
-        bad_u = np.where(cu > 0, yu < -ty, np.where(cu < 0, yu > ty, False))
+        bad_u = np.where(cu > 0, yu < -ty_u, np.where(cu < 0, yu > ty_u, False))
         bad_x = np.where(cx == 1, (lam_new < -ty) | (lam_new > w + ty),
                          np.where(cx == -1, (lam_new > ty) | (lam_new < -w - ty), False))
         finite = np.isfinite(U).reshape(todo.size, -1).all(axis=1) & np.isfinite(X).reshape(todo.size, -1).all(axis=1)
@@ -325,7 +334,7 @@ def polish(A, B, W, R, c, lo_u, hi_u, lo_x, hi_x, w, z_u, z_x, y_u, y_x, setting
         iu[todo[m]], ix[todo[m]] = cu[m], nx_[m]
         lam[todo[m]] = np.where(np.abs(nx_[m]) == 1, lam_new[m], 0.0)
         phase[todo[m & changed]] = 0
-        step = m & ~changed
+        step = m & ~changed & s.cg
         if step.any():
             sel, gs = todo[step], g[step]
             lam_s = lam[sel] - s.rho * gs                      # the solved multipliers (the check added rho g)

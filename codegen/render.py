@@ -221,7 +221,8 @@ def memory_estimate(prob: MpcProblem, double: bool, levels: int = 5, offset=None
     if polish:      # V_tail (codegen/polish.py polish_arrays); gains, stored cost-to-go, multipliers, classes
         data += H * nx * nx
         work += n * nx + nxh * nx + 3 * nxh + n + 6 * nx * nx + (2 * (n + nxh) + size - 1) // size
-        work += nxh + 3 * nx + 6            # the multipliers' CG (mpc_polish_check.c.j2 pc): p, X's two parts
+        if not double:                      # float32's multipliers' CG (mpc_polish_check.c.j2 pc): p, X's parts
+            work += nxh + 3 * nx + 6
     if offset is not None:
         nd, nz = offset.nd, nx + offset.nd
         nh = len(offset.delays)             # one observer per delay of the band
