@@ -3,7 +3,6 @@ conjugate gradients on the active rows' multipliers, on X recomputed by a compen
 Oracles: OSQP at eps 1e-12 (its own polishing) on the hard condensed QP, and ΓU in long double."""
 from __future__ import annotations
 
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -94,15 +93,13 @@ def test_float32_solves_what_used_to_cap(heavy10, tmp_path):
         assert np.abs(U - exact[0]).max() <= 5e-3
 
 
-def test_float32_fixed_input_sign_not_at_the_state_rows_scale(config, tmp_path):
+def test_float32_fixed_input_sign_not_at_the_state_rows_scale(generated_float, solver_float):
     """Default robot, float32, states at the full bounds (seed 0, #27): one active state row whose
     multiplier is 8.8e3 and an input OSQP keeps 0.077 N above its bound.  The CG reaches that
     multiplier at once; a fixed input's sign tested at 25 FLT_EPSILON × 8.8e3 accepted the input at
     its bound, `solved` 7.7e-2 N off.  At the input multipliers' own scale the check refuses it: the
     answer is either not `solved` or the optimum within 5e-3 N."""
-    g = generate(config, tmp_path / "mpc", GenerateOptions(float_type="float"))
-    c = CompiledSolver(g.out_dir)
-    prob = g.data.prob
+    c, prob = solver_float, generated_float.data.prob
     qp = condense(prob)
     inst = sample_instances(prob, 28, 0, state_range=1.0)[27]
     c.reset()
