@@ -35,7 +35,10 @@ S λ = r instead, two solves a step: a probe at λ + τ p gives S p = (r − (X_
 not a candidate), the step's iterate is then solved and checked.  Its residual X − b is measured on
 a forced response recomputed by a compensated recursion (:func:`forced_response`, rounded once):
 the forward pass's own rounding (a few ulps of X, 2.6e-7 rad/s on that sample, above POLISH_TOL_X)
-would otherwise be the noise CG converges to.  The first pass of an attempt is unchanged.
+would otherwise be the noise CG converges to.  While an active row misses its bound in those
+passes the classes stay (a CG iterate's multiplier signs are transient).  The first pass of an
+attempt is unchanged.  Only where ρ_p is small (``PolishSettings.cg``: float32); double's ρ_p
+makes the AL step converge in a pass or two.
 
 The recursion is the standard (not Joseph) form over each stage's free inputs.  Where every stage
 from some k on has every input free and no active state row (the free tail), the problem there is

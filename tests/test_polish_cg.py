@@ -1,6 +1,6 @@
 """The polish's multiplier refinement (codegen/polish.py, templates/mpc_polish_check.c.j2):
 conjugate gradients on the active rows' multipliers, on X recomputed by a compensated recursion.
-Oracles: OSQP at eps 1e-12 (its own polishing) on the hard condensed QP, and ΓU in long double."""
+Oracles: OSQP at eps 1e-12 (its own polishing) on the hard condensed QP, and ΓU in exact rational arithmetic."""
 from __future__ import annotations
 
 from pathlib import Path
