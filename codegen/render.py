@@ -229,6 +229,8 @@ def memory_estimate(prob: MpcProblem, double: bool, levels: int = 5, offset=None
         work += n * nx + nxh + 6 * nx * nx + (n + nxh + size - 1) // size
         if cache:   # the restart cache: stored cost-to-go, classes, multipliers; input multipliers
             work += nxh * nx + 2 * nxh + n + (n + nxh + size - 1) // size
+        if not double:                      # float32's multipliers' CG (mpc_polish_check.c.j2 pc): p, X's parts
+            work += nxh + 3 * nx + 6
     if offset is not None:
         nd, nz = offset.nd, nx + offset.nd
         nh = len(offset.delays)             # one observer per delay of the band
@@ -363,7 +365,8 @@ def build(config: RobotConfig, options: GenerateOptions):
     if settings.polish is not None and pricing[0]:
         settings = replace(settings, polish=replace(settings.polish, pass_cost=pricing[0], reserve=pricing[1]))
     if settings.polish is not None and not options.polish_accepts:
-        settings = replace(settings, polish=replace(settings.polish, tol_u=-1.0, tol_x=-1.0, tol_y=-1.0))
+        settings = replace(settings, polish=replace(settings.polish, tol_u=-1.0, tol_x=-1.0, tol_y=-1.0,
+                                                          tol_xr=-1.0))
     with progress.stage("factorise"):
         data = build_admm_data(prob, replace(settings, max_iter=cap.max_iter))
     return prob, data, target, double, note, cap.note
