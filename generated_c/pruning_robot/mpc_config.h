@@ -42,13 +42,20 @@ typedef double mpc_float;
 #define MPC_SOFT_WEIGHT 3300000.0  /* l1 penalty on state-bound violation */
 /* Polish (templates/mpc_polish.c.j2): when eq (33) passes, the active set the iterate suggests is
  * solved exactly and checked; only a checked answer is MPC_SOLVED: inputs within their bounds to
- * POLISH_TOL_U (N), states within theirs to POLISH_TOL_X (rad, rad/s), multipliers of the right
+ * POLISH_TOL_U (N), states within theirs to POLISH_TOL_X (rad, rad/s; at least POLISH_TOL_XR x the
+ * row's bound magnitude, the ulps an exact answer rounds to), multipliers of the right
  * sign to POLISH_TOL_Y x the problem's scale, the free inputs stationary to the same. */
 #define MPC_POLISH_PASSES 8
 #define MPC_POLISH_RHO 293076302.5769943
 #define MPC_POLISH_TOL_U 8e-08
 #define MPC_POLISH_TOL_X 6.981317007977318e-10
+#define MPC_POLISH_TOL_XR 4.440892098500626e-16   /* a state row's tolerance: at least this x its bound's size */
 #define MPC_POLISH_TOL_Y 1e-09
+/* A pass's price in iterations of MPC_MAX_ITER (0: unpriced, the host), and the iterations kept
+ * for the attempt at the cap: ADMM stops at MAX_ITER - POLISH_RESERVE (see MAX_ITER above). */
+#define MPC_POLISH_PASS_COST 0
+#define MPC_POLISH_RESERVE 0
+#define MPC_POLISH_CG 0   /* multipliers by CG when a pass fails on them alone (float32's small rho) */
 #define MPC_INPUT_LIMIT 1000000000.0  /* larger |x0|, |ref| (and NaN, Inf) are invalid */
 #define MPC_UNCONSTRAINED_SHORTCUT 1
 #define MPC_RHO_LEVELS 5         /* precomputed factorisations: rho x 10^(i - 2) */

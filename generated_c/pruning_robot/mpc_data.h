@@ -19,7 +19,7 @@ extern const mpc_float mpc_stage2[MPC_NX * MPC_NX];  /* 2M, stage weight (symmet
 extern const mpc_float mpc_terminal2[MPC_NX * MPC_NX];  /* 2L, terminal weight (symmetric, full) */
 extern const mpc_float mpc_input2[MPC_NU * MPC_NU];  /* 2N, input weight (symmetric, full) */
 extern const mpc_float mpc_K_admm[MPC_RHO_LEVELS * MPC_H * MPC_NU * MPC_NX];  /* per rho level: Riccati gains K_k of K = P + sigma I + C' diag(rho) C, k = 0..H-1 */
-extern const mpc_float mpc_Ginv_admm[MPC_RHO_LEVELS * MPC_H * MPC_NU * MPC_NU];  /* per rho level: (R' + B'S_{k+1}B)^-1 of the ADMM factor (symmetric, full), k = 0..H-1 */
+extern const mpc_float mpc_Ginv_admm[MPC_RHO_LEVELS * MPC_H * MPC_NU_PACKED];  /* per rho level: (R' + B'S_{k+1}B)^-1 of the ADMM factor (symmetric: its lower triangle by rows), k = 0..H-1 */
 extern const mpc_float mpc_K_exact[MPC_H * MPC_NU * MPC_NX];  /* Riccati gains of P alone (the exact unconstrained optimum) */
 extern const mpc_float mpc_Acl_exact[MPC_H * MPC_NX * MPC_NX];  /* closed loop A - B K_k of the exact factor, row-major (backward pass: Acl's) */
 extern const mpc_float mpc_LbT_exact[MPC_H * MPC_NX * MPC_NU];  /* B G_k^-1 of the exact factor, row-major (backward pass: d_k = (B G_k^-1)'s) */

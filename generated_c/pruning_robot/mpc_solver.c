@@ -36,10 +36,16 @@ typedef mpc_float real;
 
 /* Unroll the short inner loops (length NX or NU) completely: at these sizes the loop control
  * costs as much as the arithmetic.  A hint only; other compilers ignore it. */
+/* NOT_INLINED keeps a function's frame out of its caller's: the solve's steps (an iteration, the
+ * dual residual, the polish's factorisation and its check) then share one depth of stack instead
+ * of adding up in the solve's frame (the bound is the deepest chain; measured on the M7 in double:
+ * mpc_step's 1,400 B became 936 B).  A call per step costs nothing next to the step. */
 #if defined(__GNUC__)
 #define UNROLL_SHORT _Pragma("GCC unroll 16")
+#define NOT_INLINED __attribute__((noinline))
 #else
 #define UNROLL_SHORT
+#define NOT_INLINED
 #endif
 
 /* Workspace: everything that changes from solve to solve (.bss on an MCU). */
@@ -68,8 +74,6 @@ static struct {
     real ut[N];         /* input targets u_target,k of this solve (deviation) */
     real ut_prev[N];    /* those of the previous solve (to re-express the warm start) */
     real ut_next[N];    /* set by mpc_step for the next solve (0 for a plain mpc_solve) */
-    real lo_u[N];       /* per-stage input bounds of v: u_min - u_target,k */
-    real hi_u[N];       /* u_max - u_target,k */
     real aff[NXH];      /* affine term of the dynamics per stage: B u_target,k + Ed d */
     real dist[MPC_ND];     /* disturbance estimate of the next solve (0 for a plain solve) */
     int in_step;        /* 1 while mpc_step runs the solve */
@@ -77,13 +81,15 @@ static struct {
     signed char cls_u[N];   /* 0 free, +-1 at the upper / lower bound */
     signed char cls_x[NXH]; /* 0 inactive, +-1 active, +-2 violated (soft) */
     real lam[NXH];      /* state-row multipliers (augmented Lagrangian estimate) */
-    real pyu[N];        /* input-row multipliers of the polished answer */
     real pK[N * NX];    /* Riccati gains of the active set, per stage */
     real pS[NX * NX], pSA[NX * NX], pSB[NX * NU], pG[NU * NU], pT[NU * NU], pM[NU * NX];  /* S, SA, SB, G, G_FF, M */
+    real pyu[N];        /* input-row multipliers of the polished answer */
     real pV[NXH * NX], pv[NXH]; /* per stage: the cost-to-go from the stages above (A'SA - M'K, A't) */
     signed char p_cls_u[N], p_cls_x[NXH];   /* the classes and multipliers the last solve used */
     real p_lam[NXH];
     int p_fresh;        /* 1: the attempt's first solve (every stage) */
+    int work;           /* this solve's cost so far, in iterations: one per iteration, POLISH_PASS_COST per pass */
+    int passes;         /* polish passes run in this solve */
 } ws;
 
 /* ---------------------------------------------------------------- small dense kernels */
@@ -127,6 +133,24 @@ static void acc_mt_x(real *restrict y, const real *restrict M, const real *restr
         UNROLL_SHORT
         for (j = 0; j < cols; ++j) {
             y[j] += row[j] * xr;
+        }
+    }
+}
+
+/* y[0..n) += G x for a symmetric n x n matrix G stored as its lower triangle by rows (row i:
+ * G[i][0..i], at i (i + 1) / 2): the products and their order of acc_mt_x(y, G, x, n, n) on the
+ * full matrix, so the same bits, in 21 numbers instead of 36 at n = 6. */
+static void acc_sym_packed(real *restrict y, const real *restrict P, const real *restrict x, int n)
+{
+    int r, j;
+    for (r = 0; r < n; ++r) {
+        const real xr = x[r];
+        const real *restrict row = P + r * (r + 1) / 2;
+        for (j = 0; j <= r; ++j) {
+            y[j] += row[j] * xr;
+        }
+        for (j = r + 1; j < n; ++j) {
+            y[j] += P[j * (j + 1) / 2 + r] * xr;
         }
     }
 }
@@ -258,7 +282,7 @@ static void model_step(real *restrict xn, const real *restrict xk, const real *r
 
 /* Free response x_k = A^k x0 (Phi x0 plus the affine terms: x_k = A x_{k-1} + aff_k), the state-row bounds shifted by it, and
  * c_k = W_k (x_k - r_k) with W_k = 2M (k < H), 2L (k = H). */
-static void free_response(void)
+NOT_INLINED static void free_response(void)
 {
     real e[NX];
     const real *xf = ws.x0;
@@ -390,7 +414,7 @@ static real objective(const real *restrict U)
 /* Eq (33), dual part: ||Px + q + C'y||_inf and its scale max(||Px||, ||C'y||, ||q||), with
  * Px = 2N x + Gamma'(W Gamma x) and C'y = y_u + Gamma' y_x: the two adjoint recursions run in
  * one backward pass. */
-static void dual_residual(real *dual, real *dual_scale)
+NOT_INLINED static void dual_residual(real *dual, real *dual_scale)
 {
     real lam_p[NX], lam_y[NX], nxt_p[NX], nxt_y[NX], px[NU], cty[NU];
     real res = (real)0, px_norm = (real)0, cty_norm = (real)0;
@@ -436,7 +460,7 @@ static void dual_residual(real *dual, real *dual_scale)
 
 /* Warm start: shift the previous primal and dual by one stage (last primal stage repeated,
  * last dual stage zero). */
-static void shift_warm_start(void)
+NOT_INLINED static void shift_warm_start(void)
 {
     int i;
     for (i = 0; i < N - NU; ++i) {
@@ -461,14 +485,14 @@ static void shift_warm_start(void)
 
 /* The exact unconstrained optimum U = -P^-1 q; accepted when it satisfies every bound, since
  * then it is the QP's solution with all multipliers zero.  Returns 1 when accepted. */
-static int try_unconstrained(void)
+NOT_INLINED static int try_unconstrained(void)
 {
     int k, i;
     exact_solve(ws.xt, ws.gxt);
     for (k = 0; k < H; ++k) {
         for (i = 0; i < NU; ++i) {
             const real v = ws.xt[k * NU + i];
-            if (!(v >= ws.lo_u[k * NU + i] && v <= ws.hi_u[k * NU + i])) {
+            if (!(v >= (mpc_u_min[i] - ws.ut[k * NU + i]) && v <= (mpc_u_max[i] - ws.ut[k * NU + i]))) {
                 return 0;
             }
         }
@@ -532,7 +556,7 @@ static int adapt_level(int level, real prim, real prim_scale, real dual, real du
  * h = rho_x z_x - y_x - c formed stage by stage in its backward pass; then, stage by stage in
  * its forward pass, the relaxed x update, the z update as projection / prox (eq 13), the dual
  * update (eq 14) and the primal residual ||Cx - z||_inf of eq (33) with its scale. */
-static void admm_iteration(real *prim_out, real *prim_scale_out)
+NOT_INLINED static void admm_iteration(real *prim_out, real *prim_scale_out)
 {
     const real a = (real)MPC_ALPHA;
     const real b = (real)1 - a;
@@ -542,7 +566,7 @@ static void admm_iteration(real *prim_out, real *prim_scale_out)
     const real *restrict rho_x_inv = mpc_rho_x_inv + ws.level * NX;
     const real *restrict step = mpc_soft_step + ws.level * NX;
     const real *restrict Kg = mpc_K_admm + ws.level * H * NU * NX;
-    const real *restrict Gi = mpc_Ginv_admm + ws.level * H * NU * NU;
+    const real *restrict Gi = mpc_Ginv_admm + ws.level * H * MPC_NU_PACKED;
     real s[NX], sn[NX], t[NU], ut[NU], xn[NX], xk[NX];
     real prim = (real)0, scale = (real)0;
     int k, i;
@@ -559,7 +583,7 @@ static void admm_iteration(real *prim_out, real *prim_scale_out)
         }
         acc_mt_x(t, mpc_B, s, NX, NU);
         zero(ws.d + k * NU, NU);
-        acc_mt_x(ws.d + k * NU, Gi + k * NU * NU, t, NU, NU);
+        acc_sym_packed(ws.d + k * NU, Gi + k * MPC_NU_PACKED, t, NU);
         if (k > 0) {
             for (i = 0; i < NX; ++i) {
                 const int j = (k - 1) * NX + i;
@@ -581,7 +605,7 @@ static void admm_iteration(real *prim_out, real *prim_scale_out)
         for (i = 0; i < NU; ++i) {
             const int j = k * NU + i;
             const real v = a * ut[i] + b * ws.z_u[j];
-            const real z = clampr(v + ws.y_u[j] * rho_u_inv[i], ws.lo_u[k * NU + i], ws.hi_u[k * NU + i]);
+            const real z = clampr(v + ws.y_u[j] * rho_u_inv[i], (mpc_u_min[i] - ws.ut[k * NU + i]), (mpc_u_max[i] - ws.ut[k * NU + i]));
             const real x = a * ut[i] + b * ws.x[j];
             ws.x[j] = x;
             ws.y_u[j] += rho_u[i] * (v - z);
@@ -619,10 +643,6 @@ static void adopt_targets(void)
         ws.ut[i] = ws.ut_next[i];
     }
     for (k = 0; k < H; ++k) {
-        for (i = 0; i < NU; ++i) {
-            ws.lo_u[k * NU + i] = mpc_u_min[i] - ws.ut[k * NU + i];
-            ws.hi_u[k * NU + i] = mpc_u_max[i] - ws.ut[k * NU + i];
-        }
         zero(ws.aff + k * NX, NX);
         acc_mt_x(ws.aff + k * NX, mpc_B_T, ws.ut + k * NU, NU, NX);
         acc_mt_x(ws.aff + k * NX, mpc_Ed_T, ws.dist, MPC_ND, NX);
@@ -639,7 +659,8 @@ static void adopt_targets(void)
  * KKT conditions of the QP: inputs within their bounds to POLISH_TOL_U (N), states within theirs
  * to POLISH_TOL_X, every multiplier of the right sign (soft state rows: at most SOFT_WEIGHT), the
  * free inputs stationary.  Otherwise the classes are corrected (primal-dual active set) and the
- * next pass re-solves, up to POLISH_PASSES times; the ADMM iterate is left untouched. */
+ * next pass re-solves, up to POLISH_PASSES times (with the classes unchanged, the active rows'
+ * multipliers by conjugate gradients: mpc_polish_check.c.j2); the ADMM iterate is left untouched. */
 
 /* Linear term and extra diagonal weight of state row j (stage k = j / NX) in the polish's LQ
  * problem: c + (+-w on a violated row) + (lam - rho b on an active row). */
@@ -681,7 +702,7 @@ static void polish_classify(void)
     for (k = 0; k < H; ++k) {
         for (i = 0; i < NU; ++i) {
             const int j = k * NU + i;
-            const real lo = ws.lo_u[k * NU + i], hi = ws.hi_u[k * NU + i];
+            const real lo = (mpc_u_min[i] - ws.ut[k * NU + i]), hi = (mpc_u_max[i] - ws.ut[k * NU + i]);
             const real z = ws.z_u[j], y = ws.y_u[j];
             ws.cls_u[j] = (signed char)(hi - z < y ? 1 : (z - lo < -y ? -1 : 0));
         }
@@ -782,7 +803,7 @@ static struct {
     real lam[NX], nxt[NX], v[NX];    /* the check's adjoint recursion */
 } pw;
 
-static int polish_solve(void)
+NOT_INLINED static int polish_solve(void)
 {
     real *restrict S = ws.pS, *restrict SB = ws.pSB, *restrict G = ws.pG;
     real *restrict SA = ws.pSA, *restrict T = ws.pT, *restrict M = ws.pM;
@@ -837,7 +858,7 @@ static int polish_solve(void)
         nf = nfx = 0;
         for (i = 0; i < NU; ++i) {
             const int cls = ws.cls_u[k * NU + i];
-            b[i] = cls > 0 ? ws.hi_u[k * NU + i] : cls < 0 ? ws.lo_u[k * NU + i] : (real)0;
+            b[i] = cls > 0 ? (mpc_u_max[i] - ws.ut[k * NU + i]) : cls < 0 ? (mpc_u_min[i] - ws.ut[k * NU + i]) : (real)0;
             if (cls == 0) {
                 fr[nf++] = i;
             } else {
@@ -1014,17 +1035,47 @@ static int polish_solve(void)
     return 1;
 }
 
-/* KKT check of the polished U (ws.xt), X (ws.gxt); on failure the class corrections.  The
+/* ------------------------------------------------ polish: the KKT check, and the multipliers' CG
+ * Included into mpc_polish.c.j2; numpy twin: codegen/polish.py (polish, forced_response).
+ *
+ * A pass that fails the check with every class unchanged has the right active set and wrong
+ * multipliers on its active state rows.  With the classes fixed, lam -> X(lam) - b is affine with
+ * a symmetric positive definite matrix S; the augmented-Lagrangian update lam += rho (X - b) is a
+ * gradient step of size rho on S lam = r, which does not move lam along a direction of small
+ * eigenvalue when rho is small (float32).  Those passes run conjugate gradients instead, two
+ * solves a step: a probe at lam + tau p (not a candidate) gives S p = (r - (X_probe - b)) / tau, the
+ * step's iterate lam + alpha p is then solved and checked.  From the first such pass on, X is
+ * recomputed from U by a compensated recursion (polish_forced): the forward pass's rounding, a
+ * few ulps of X, would be the noise CG converges to.  Work: pc (static; one vector of NXH).
+ * Generated where POLISH_CG is 1 (float32: its small rho; double's AL step suffices). */
+static struct {
+    int acc;                         /* 1: X from polish_forced (this attempt; 0 without the CG) */
+    int changed;                     /* the last check changed a class */
+} pc;
+
+/* KKT check of the polished U (ws.xt), X (ws.gxt); on failure the class corrections (pc.changed
+ * says whether any class changed).  The
  * multipliers: state rows into ws.lam (active: lam + rho (X - b), violated: +-w), input rows
  * y_u = -(R U + Gamma'(W X + c + lam)) into ws.pyu (0 on the free rows).  Returns 1 on success. */
-static int polish_check(real *prim_out, real *stat_out)
+NOT_INLINED static int polish_check(real *prim_out, real *stat_out)
 {
     const real w = (real)MPC_SOFT_WEIGHT, rho = (real)MPC_POLISH_RHO;
-    const real tol_u = (real)MPC_POLISH_TOL_U, tol_x = (real)MPC_POLISH_TOL_X;
+    const real tol_u = (real)MPC_POLISH_TOL_U, tol_x0 = (real)MPC_POLISH_TOL_X;
     real *const lam = pw.lam, *const nxt = pw.nxt, *const v = pw.v;
-    real scale = ws.q_norm, prim_u = (real)0, prim_x = (real)0, stat = (real)0, ty;
-    int ok = 1, k, i;
+    real scale = ws.q_norm, scale_u = ws.q_norm, prim_u = (real)0, prim_x = (real)0, stat = (real)0, ty, ty_u;
+    int ok = 1, hold = 0, k, i;
 
+    pc.changed = 0;
+    if (pc.acc) {           /* CG passes: classes judged at converged multipliers (an active row on its bound) */
+        for (i = 0; i < NXH; ++i) {
+            const int cls = ws.cls_x[i];
+            const real lo = ws.lo_x[i], hi = ws.hi_x[i];
+            const real tol_x = maxr(tol_x0, (real)MPC_POLISH_TOL_XR * maxr(absr(lo), absr(hi)));
+            if ((cls == 1 || cls == -1) && !(absr(ws.gxt[i] - (cls > 0 ? hi : lo)) <= tol_x)) {
+                hold = 1;
+            }
+        }
+    }
     for (i = 0; i < NXH; ++i) {
         const int cls = ws.cls_x[i];
         const real X = ws.gxt[i];
@@ -1068,13 +1119,15 @@ static int polish_check(real *prim_out, real *stat_out)
         }
         for (i = 0; i < NU; ++i) {
             scale = maxr(scale, absr(ws.pyu[k * NU + i]));
+            scale_u = maxr(scale_u, absr(ws.pyu[k * NU + i]));
         }
     }
     ty = (real)MPC_POLISH_TOL_Y * maxr(scale, (real)1);
+    ty_u = (real)MPC_POLISH_TOL_Y * maxr(scale_u, (real)1);  /* a fixed input's sign: not at the state rows' lam */
     for (k = 0; k < H; ++k) {
         for (i = 0; i < NU; ++i) {
             const int j = k * NU + i, cls = ws.cls_u[j];
-            const real lo = ws.lo_u[k * NU + i], hi = ws.hi_u[k * NU + i];
+            const real lo = (mpc_u_min[i] - ws.ut[k * NU + i]), hi = (mpc_u_max[i] - ws.ut[k * NU + i]);
             const real U = ws.xt[j], y = ws.pyu[j];
             if (!is_finite(U)) {
                 ok = 0;
@@ -1085,12 +1138,18 @@ static int polish_check(real *prim_out, real *stat_out)
                 stat = maxr(stat, absr(y));
                 if (!(e <= tol_u)) {
                     ok = 0;
-                    ws.cls_u[j] = (signed char)(U > hi + tol_u ? 1 : U < lo - tol_u ? -1 : 0);
+                    if (!hold) {
+                        ws.cls_u[j] = (signed char)(U > hi + tol_u ? 1 : U < lo - tol_u ? -1 : 0);
+                        pc.changed |= ws.cls_u[j] != 0;
+                    }
                 }
                 ws.pyu[j] = (real)0;
-            } else if ((cls > 0 && y < -ty) || (cls < 0 && y > ty)) {
+            } else if ((cls > 0 && y < -ty_u) || (cls < 0 && y > ty_u)) {
                 ok = 0;
-                ws.cls_u[j] = 0;
+                if (!hold) {
+                    ws.cls_u[j] = 0;
+                    pc.changed = 1;
+                }
             }
         }
     }
@@ -1100,6 +1159,7 @@ static int polish_check(real *prim_out, real *stat_out)
     for (i = 0; i < NXH; ++i) {
         const int cls = ws.cls_x[i];
         const real X = ws.gxt[i], lo = ws.lo_x[i], hi = ws.hi_x[i], l = ws.lam[i];
+        const real tol_x = maxr(tol_x0, (real)MPC_POLISH_TOL_XR * maxr(absr(lo), absr(hi)));   /* 2 ulps of the row */
         real e;
         int next = cls;
         if (!is_finite(X)) {
@@ -1122,6 +1182,10 @@ static int polish_check(real *prim_out, real *stat_out)
         if (!(e <= tol_x)) {
             ok = 0;
         }
+        if (hold) {
+            next = cls;
+        }
+        pc.changed |= next != cls;
         ws.cls_x[i] = (signed char)next;
     }
     *prim_out = maxr(prim_u, prim_x);
@@ -1130,13 +1194,17 @@ static int polish_check(real *prim_out, real *stat_out)
 }
 
 /* One polish attempt from the current classes: 1 when the checked answer is in ws.xt (U),
- * ws.gxt (X), ws.pyu, ws.lam (multipliers). */
-static int polish_passes(real *prim_out, real *stat_out)
+ * ws.gxt (X), ws.pyu, ws.lam (multipliers).  A pass starts only while the solve's budget
+ * can pay for it: ws.work + POLISH_PASS_COST <= limit (0: unpriced, the host). */
+static int polish_passes(real *prim_out, real *stat_out, int limit)
 {
     int pass, i;
+    (void)limit;
     ws.p_fresh = 1;
+    pc.acc = 0;
     for (pass = 0; pass < MPC_POLISH_PASSES; ++pass) {
         int ok;
+        ws.passes += 1;
         if (!polish_solve()) {
             return 0;
         }
@@ -1154,16 +1222,16 @@ static int polish_passes(real *prim_out, real *stat_out)
 }
 
 /* The polish of an ADMM iterate. */
-static int polish(real *prim_out, real *stat_out)
+static int polish(real *prim_out, real *stat_out, int limit)
 {
     polish_classify();
-    return polish_passes(prim_out, stat_out);
+    return polish_passes(prim_out, stat_out, limit);
 }
 
 /* The polish of the shifted warm start, before any iteration.  The shift left the last stage's
  * dual at zero, which says nothing about its activity (its primal repeats the stage before):
  * its inputs take the classes of the stage before, the guess the repeated primal makes. */
-static int polish_warm(real *prim_out, real *stat_out)
+static int polish_warm(real *prim_out, real *stat_out, int limit)
 {
     polish_classify();
     {
@@ -1172,7 +1240,7 @@ static int polish_warm(real *prim_out, real *stat_out)
             ws.cls_u[(H - 1) * NU + i] = ws.cls_u[(H - 2) * NU + i];
         }
     }
-    return polish_passes(prim_out, stat_out);
+    return polish_passes(prim_out, stat_out, limit);
 }
 
 /* A successful polish: its answer and multipliers become the iterate (and the next warm start). */
@@ -1219,6 +1287,7 @@ static int finish(int status, int iterations, real prim, real dual, real objecti
         info->prim_res = prim;
         info->dual_res = dual;
         info->objective = objective_value;
+        info->polish_passes = ws.passes;
     }
     return status;
 }
@@ -1243,11 +1312,15 @@ int mpc_solve_trace(const mpc_float x0[NX], const mpc_float ref[NXH],
     real prim = (real)0, dual = (real)0, pscale = (real)0, dscale = (real)0, cost;
     int status = MPC_MAX_ITER_REACHED;
     int iterations = 0;
-    int accepted = 0;
+    int accepted = 0, last = 0;
     int k, i, it;
-    const int warm_start = ws.warm;
-    int polished = 0, next_polish = 0;
+    /* the iterations stop at `stop`, which leaves POLISH_RESERVE for a last polish attempt */
+    const int warm_start = ws.warm, stop = MPC_MAX_ITER - MPC_POLISH_RESERVE;
+    int polished = 0, next_polish = 0, tried = -1;
     real pol_prim = (real)0, pol_dual = (real)0;
+
+    ws.work = 0;
+    ws.passes = 0;
 
     /* Reject missing arguments, then NaN, Inf and huge values before any arithmetic: each
      * test is false for NaN.  Nothing is written through a NULL u (finish checks it). */
@@ -1293,61 +1366,65 @@ int mpc_solve_trace(const mpc_float x0[NX], const mpc_float ref[NXH],
         gamma_times(ws.x, ws.gx);
         for (k = 0; k < H; ++k) {
             for (i = 0; i < NU; ++i) {
-                ws.z_u[k * NU + i] = clampr(ws.x[k * NU + i], ws.lo_u[k * NU + i], ws.hi_u[k * NU + i]);
+                ws.z_u[k * NU + i] = clampr(ws.x[k * NU + i], (mpc_u_min[i] - ws.ut[k * NU + i]), (mpc_u_max[i] - ws.ut[k * NU + i]));
             }
         }
         for (i = 0; i < NXH; ++i) {
             ws.z_x[i] = clampr(ws.gx[i], ws.lo_x[i], ws.hi_x[i]);
         }
         if (warm_start) {
-            polished = polish_warm(&pol_prim, &pol_dual);   /* the warm start's active set, before any iteration */
+            polished = polish_warm(&pol_prim, &pol_dual, stop);   /* the warm start's active set, before any iteration */
+            tried = 0;
         }
-        for (it = 1; it <= MPC_MAX_ITER && !polished; ++it) {
+        last = ws.work >= stop;
+        for (it = 1; !last && !polished; ++it) {
             admm_iteration(&prim, &pscale);
             iterations = it;
+            last = ++ws.work >= stop;
             if (cost_trace && it <= cost_trace_len) {
                 for (k = 0; k < H; ++k) {
                     for (i = 0; i < NU; ++i) {
-                        ws.xt[k * NU + i] = clampr(ws.x[k * NU + i], ws.lo_u[k * NU + i], ws.hi_u[k * NU + i]);
+                        ws.xt[k * NU + i] = clampr(ws.x[k * NU + i], (mpc_u_min[i] - ws.ut[k * NU + i]), (mpc_u_max[i] - ws.ut[k * NU + i]));
                     }
                 }
                 cost_trace[it - 1] = objective(ws.xt);
             }
-            if (it % MPC_CHECK_INTERVAL == 0 || it == MPC_MAX_ITER) {
+            if (it % MPC_CHECK_INTERVAL == 0 || last) {
                 /* The dual residual costs two adjoint passes: only when it can matter. */
                 const int prim_ok = prim <= eps_abs + eps_rel * pscale;
                 const int adapt = it % MPC_ADAPT_INTERVAL == 0;
-                if (prim_ok || adapt || it == MPC_MAX_ITER) {
+                if (prim_ok || adapt || last) {
                     dual_residual(&dual, &dscale);
                     if (prim_ok && dual <= eps_abs + eps_rel * dscale) {
                         /* eq (33) met: check the active set it suggests by an exact solve */
                         if (it >= next_polish) {
-                            if (polish(&pol_prim, &pol_dual)) {
+                            if (polish(&pol_prim, &pol_dual, stop)) {
                                 polished = 1;
                                 break;
                             }
                             next_polish = it + MPC_ADAPT_INTERVAL;
+                            tried = it;
                         }
                     }
                     if (adapt) {
                         /* also at every rho step: the active set is often right before eq (33) holds */
                         if (it >= next_polish) {
-                            if (polish(&pol_prim, &pol_dual)) {
+                            if (polish(&pol_prim, &pol_dual, stop)) {
                                 polished = 1;
                                 break;
                             }
                             next_polish = it + MPC_ADAPT_INTERVAL;
+                            tried = it;
                         }
                         ws.level = adapt_level(ws.level, prim, pscale, dual, dscale);
                     }
                 }
             }
         }
-        /* at the cap: one last attempt, unless the final iterate was just tried (a failed attempt
-         * at iteration it sets next_polish = it + ADAPT_INTERVAL) */
-        if (!polished && iterations == MPC_MAX_ITER
-            && next_polish != MPC_MAX_ITER + MPC_ADAPT_INTERVAL) {
-            polished = polish(&pol_prim, &pol_dual);
+        /* at the cap: one last attempt on what is left of the budget (its reserve at least),
+         * unless the final iterate was just tried */
+        if (!polished && last && tried != iterations) {
+            polished = polish(&pol_prim, &pol_dual, MPC_MAX_ITER);
         }
         if (polished) {
             adopt_polish();
@@ -1375,7 +1452,7 @@ int mpc_solve_trace(const mpc_float x0[NX], const mpc_float ref[NXH],
     } else {
         for (k = 0; k < H; ++k) {
             for (i = 0; i < NU; ++i) {
-                ws.xt[k * NU + i] = clampr(ws.x[k * NU + i], ws.lo_u[k * NU + i], ws.hi_u[k * NU + i]);
+                ws.xt[k * NU + i] = clampr(ws.x[k * NU + i], (mpc_u_min[i] - ws.ut[k * NU + i]), (mpc_u_max[i] - ws.ut[k * NU + i]));
             }
         }
         cost = objective(ws.xt);

@@ -30,6 +30,7 @@ typedef struct {
     mpc_float prim_res;       /* ||Cx - z||_inf at the last stopping test */
     mpc_float dual_res;       /* ||Px + q + C'y||_inf at the last stopping test */
     mpc_float objective;      /* eq (9) cost of the returned input sequence */
+    int polish_passes;        /* checked exact solves run (the polish, mpc_config.h; 0 without it) */
 } mpc_info;
 
 /* Solve the MPC for the measured state x0[NX] and the reference r_1..r_H (ref[k*NX + i] is
