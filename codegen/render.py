@@ -364,6 +364,11 @@ def build(config: RobotConfig, options: GenerateOptions):
     pricing = options.polish_pricing or (cap.pass_cost, cap.reserve)
     if settings.polish is not None and pricing[0]:
         settings = replace(settings, polish=replace(settings.polish, pass_cost=pricing[0], reserve=pricing[1]))
+    if settings.polish is not None and target.clock_hz:
+        # a board's passes are priced, and the multipliers' CG (float32) spends them on probe solves
+        # its time cap cannot afford (measured, M4F float32: with it, H = 20 left take-off at the cap
+        # 3e-2 N off and H = 10 17 sawing steps, up to 80 N; without it none and 5): boards go without
+        settings = replace(settings, polish=replace(settings.polish, cg=False))
     if settings.polish is not None and not options.polish_accepts:
         settings = replace(settings, polish=replace(settings.polish, tol_u=-1.0, tol_x=-1.0, tol_y=-1.0,
                                                           tol_xr=-1.0))

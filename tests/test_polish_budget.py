@@ -10,6 +10,7 @@ import pytest
 
 from codegen.admm import MAX_ITER, SOLVED, AdmmReference
 from codegen.render import GenerateOptions, generate
+from codegen.targets import get_target
 from codegen.tune import sample_instances
 from firmware_sim.sil.build import CompiledSolver
 
@@ -23,10 +24,16 @@ def _states(prob, count):
     return out
 
 
-@pytest.mark.parametrize("budget_us", [1500.0, 3000.0])
-def test_board_polish_matches_twin_within_the_budget(config, tmp_path, budget_us):
+@pytest.mark.parametrize("cap", [20, 40])
+def test_board_polish_matches_twin_within_the_budget(config, tmp_path, cap):
+    # the budget that gives about this cap on the M7 at H = 10 (from its measured cost, so the test
+    # follows a re-measurement): small enough that it binds on the hard states below
+    m7 = get_target("cortex-m7")
+    cost = m7.solver_cost("double")
+    budget_us = 1e6 * (1 + cost.max_rel_error) * (cost.fixed_at(10) + (cap + 0.5) * cost.per_iteration_at(10)) / m7.clock_hz
     g = generate(config.replace("mpc", horizon=10), tmp_path / "m7",
                  GenerateOptions(target="cortex-m7", budget_us=budget_us))
+    assert g.data.settings.max_iter == cap
     s = g.data.settings
     assert s.polish is not None and s.polish.pass_cost >= 1
     assert s.polish.reserve % s.polish.pass_cost == 0 and 1 <= s.polish.reserve // s.polish.pass_cost <= s.polish.passes
@@ -57,5 +64,5 @@ def test_board_polish_matches_twin_within_the_budget(config, tmp_path, budget_us
         stats["solved"] += info.status == SOLVED and info.iterations > 0
     # the cases this is about ran: solves that polished after iterating, and solves the cap ended
     assert stats["passes"] > 0 and stats["solved"] > 0
-    if budget_us == 1500.0:
+    if cap == 20:
         assert stats["capped"] > 0

@@ -143,12 +143,15 @@ static void acc_mt_x(real *restrict y, const real *restrict M, const real *restr
 static void acc_sym_packed(real *restrict y, const real *restrict P, const real *restrict x, int n)
 {
     int r, j;
+    UNROLL_SHORT                     /* n is NU: unrolled, every index below is a constant */
     for (r = 0; r < n; ++r) {
         const real xr = x[r];
         const real *restrict row = P + r * (r + 1) / 2;
+        UNROLL_SHORT
         for (j = 0; j <= r; ++j) {
             y[j] += row[j] * xr;
         }
+        UNROLL_SHORT
         for (j = r + 1; j < n; ++j) {
             y[j] += P[j * (j + 1) / 2 + r] * xr;
         }
