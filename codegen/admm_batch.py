@@ -184,7 +184,8 @@ def solve_batch(data, T: Tables, base, c, lo_u, hi_u, lo_x, hi_x, x, y_u, y_x, l
     # the budget in iterations (the C's ws.work): one per iteration, pass_cost per polish pass; the
     # iterations stop at `stop`, which keeps the reserve for the attempt at the cap
     kappa = s.polish.pass_cost if s.polish is not None else 0
-    stop = s.max_iter - (s.polish.reserve if s.polish is not None else 0)
+    unit = s.polish.work_unit if s.polish is not None else 1
+    stop = s.max_iter * unit - (s.polish.reserve if s.polish is not None else 0)
     work, passes = np.zeros(nb, dtype=int), np.zeros(nb, dtype=int)
     tried = np.full(nb, -1)
 
@@ -239,7 +240,7 @@ def solve_batch(data, T: Tables, base, c, lo_u, hi_u, lo_x, hi_x, x, y_u, y_x, l
         y_x[idx] = yx + rho_x * (v_x - z_xn)
         x[idx], Gx[idx], z_u[idx], z_x[idx] = xi, Gxi, z_un, z_xn
         iterations[idx] = it
-        work[idx] += 1
+        work[idx] += unit
         lst = work[idx] >= stop if s.polish is not None else np.full(idx.size, it == s.max_iter)
         last[idx] = lst
         ni = idx.size
@@ -289,7 +290,7 @@ def solve_batch(data, T: Tables, base, c, lo_u, hi_u, lo_x, hi_x, x, y_u, y_x, l
         # the final iterate was just tried
         sel = np.flatnonzero(~polished & ~accepted & last & (tried != iterations))
         if sel.size:
-            try_polish(sel, s.max_iter)
+            try_polish(sel, s.max_iter * unit)
         m3 = polished[:, None, None]
         x, Gx = np.where(m3, pol_U, x), np.where(m3, pol_X, Gx)
         y_u, y_x = np.where(m3, pol_yu, y_u), np.where(m3, pol_yx, y_x)

@@ -28,6 +28,9 @@ from .robot import ConfigError
 from .targets import Target
 
 MIN_SANE_ITERATIONS = 10     # below this even a warm-started constrained solve rarely converges
+# work units per iteration: a pass is priced to 1/16 of an iteration (whole iterations wasted up to
+# one per pass: measured 2.06 iterations per pass at H = 20 priced as 3 left ADMM 12 of 33)
+WORK_UNIT = 16
 
 
 @dataclass(frozen=True)
@@ -37,6 +40,7 @@ class IterationCap:
     pass_cost: int = 0             # a polish pass in iterations of the cap (0: unpriced)
     reserve: int = 0               # iterations kept for the attempt at the cap
     polish: bool = False           # the board's solver polishes (its passes are priced)
+    work_unit: int = 1             # units of the budget per iteration (pass_cost and reserve in them)
 
 
 def _budget_name(budget_us: float | None, ts: float) -> str:
@@ -84,8 +88,9 @@ def iteration_cap(target: Target, float_type: str, nx: int, nu: int, horizon: in
             "give a larger --budget-us or a shorter horizon")
     cap = min(derived, robot_max_iter)
     per_pass = cost.per_pass_at(horizon) if polish else None
-    kappa = 0 if per_pass is None else max(1, math.ceil(per_pass / per_it))
-    kept = min(POLISH_PASSES, (cap - MIN_SANE_ITERATIONS) // kappa) if kappa else 0
+    unit = WORK_UNIT if per_pass is not None else 1
+    kappa = 0 if per_pass is None else max(1, math.ceil(unit * per_pass / per_it))
+    kept = min(POLISH_PASSES, (unit * (cap - MIN_SANE_ITERATIONS)) // kappa) if kappa else 0
     reserve = kappa * kept
     if kappa and kept < 1:
         where = f"{source}: " if source else ""
@@ -108,8 +113,9 @@ def iteration_cap(target: Target, float_type: str, nx: int, nu: int, horizon: in
         f"cap = floor((budget / {margin:.3f} - fixed) / per iteration) = {derived}"
         + (f", at most the robot file's solver.max_iter {robot_max_iter}: {cap}." if derived > robot_max_iter else "."),
         *([f"Polish passes: {per_pass:.0f} instructions each (make target-costs), priced as "
-           f"POLISH_PASS_COST = ceil({per_pass:.0f} / {per_it:.0f}) = {kappa} iterations of the cap; ADMM stops at "
-           f"{cap} - {reserve} = {cap - reserve} (POLISH_RESERVE: {kept} passes kept for the attempt at the cap)."]
+           f"POLISH_PASS_COST = ceil({unit} x {per_pass:.0f} / {per_it:.0f}) = {kappa} of the cap's {unit} units "
+           f"per iteration; ADMM stops at {unit} x {cap} - {reserve} units (POLISH_RESERVE: {kept} passes kept "
+           f"for the attempt at the cap)."]
           if per_pass is not None else []),
         f"A solve at the cap: at most {worst:.0f} instructions (instructions are a lower bound on cycles).",
         f"Estimated cycles at {target.cpi:g} cycles per instruction: {cycles:.0f} = {1e6 * cycles / target.clock_hz:.0f} us,",
@@ -119,7 +125,7 @@ def iteration_cap(target: Target, float_type: str, nx: int, nu: int, horizon: in
                                   "the share the solver may take)." if left < 0 else "."),
     ]
     return IterationCap(cap, tuple(wrapped for line in note for wrapped in _wrap(line)), pass_cost=kappa,
-                        reserve=reserve, polish=per_pass is not None)
+                        reserve=reserve, polish=per_pass is not None, work_unit=unit)
 
 
 def _wrap(line: str, width: int = 96) -> list[str]:

@@ -70,8 +70,9 @@ class PolishSettings:
     tol_u: float           # N: input bound violation accepted
     tol_x: float           # state units: state bound violation / active-row mismatch accepted
     tol_y: float           # relative: multiplier sign / stationarity tolerance, × the problem's scale
-    pass_cost: int = 0     # a pass's price in iterations of the cap (codegen/budget.py; 0: unpriced, the host)
-    reserve: int = 0       # iterations of the cap kept for the attempt at the cap (0 on the host)
+    pass_cost: int = 0     # a pass's price in work units (codegen/budget.py; 0: unpriced, the host)
+    reserve: int = 0       # work units of the cap kept for the attempt at the cap (0 on the host)
+    work_unit: int = 1     # work units per iteration: the budget is max_iter x work_unit
     tol_xr: float = 0.0    # relative: a state row's tolerance is at least this × its bound's magnitude
     cg: bool = False       # the multipliers by CG when a pass fails with the classes unchanged
 

@@ -64,7 +64,7 @@ class GenerateOptions:
     #                                    the passes (codegen/budget.py); False: never
     polish_accepts: bool = True        # False: the polish runs but its check never passes (benchmark
     #                                    only: the cost of a solve that runs to the cap, polish included)
-    polish_pricing: tuple[int, int] | None = None   # (pass_cost, reserve) of another build's budget: the
+    polish_pricing: tuple[int, int, int] | None = None   # (pass_cost, reserve, work_unit) of another build: the
     #                                    float64 twin of a board's solver spends its cap as the board does
 
 
@@ -361,9 +361,10 @@ def build(config: RobotConfig, options: GenerateOptions):
         # the host polishes; a board when its cost table prices the passes (codegen/budget.py)
         allowed = (not target.clock_hz or cap.polish) if options.polish is None else options.polish
         settings, note = solver_settings(config, qp, double, polish_allowed=allowed)
-    pricing = options.polish_pricing or (cap.pass_cost, cap.reserve)
+    pricing = options.polish_pricing or (cap.pass_cost, cap.reserve, cap.work_unit)
     if settings.polish is not None and pricing[0]:
-        settings = replace(settings, polish=replace(settings.polish, pass_cost=pricing[0], reserve=pricing[1]))
+        settings = replace(settings, polish=replace(settings.polish, pass_cost=pricing[0], reserve=pricing[1],
+                                                    work_unit=pricing[2]))
     if settings.polish is not None and target.clock_hz:
         # a board's passes are priced, and the multipliers' CG (float32) spends them on probe solves
         # its time cap cannot afford (measured, M4F float32: with it, H = 20 left take-off at the cap

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import codegen.targets as targets_mod
-from codegen.budget import MIN_SANE_ITERATIONS, iteration_cap
+from codegen.budget import MIN_SANE_ITERATIONS, WORK_UNIT, iteration_cap
 from codegen.polish import POLISH_PASSES
 from codegen.cli import main
 from codegen.robot import ConfigError
@@ -152,11 +152,11 @@ def test_polish_passes_are_priced_from_the_cost_data():
     m4f = parse_targets(text + OTHER_COST + "per_pass = [20000.0, 9000.0]\n")["cortex-m4f"]
     for horizon in (8, 20):
         cap = iteration_cap(m4f, "float", 6, 6, horizon, 0.01, 2000)
-        kappa = math.ceil((20000.0 + 9000.0 * horizon) / (5000.0 + 2500.0 * horizon))
+        kappa = math.ceil(WORK_UNIT * (20000.0 + 9000.0 * horizon) / (5000.0 + 2500.0 * horizon))
         assert cap.polish and cap.max_iter == expected_cap(0.01, 168e6, horizon)
-        kept = min(POLISH_PASSES, (cap.max_iter - MIN_SANE_ITERATIONS) // kappa)
-        assert kept >= 1 and cap.pass_cost == kappa and cap.reserve == kept * kappa
-        assert f"= {kappa} iterations of the cap" in " ".join(" ".join(cap.note).split())
+        kept = min(POLISH_PASSES, WORK_UNIT * (cap.max_iter - MIN_SANE_ITERATIONS) // kappa)
+        assert kept >= 1 and cap.pass_cost == kappa and cap.reserve == kept * kappa and cap.work_unit == WORK_UNIT
+        assert f"= {kappa} of the cap's {WORK_UNIT} units" in " ".join(" ".join(cap.note).split())
     off = iteration_cap(m4f, "float", 6, 6, 20, 0.01, 2000, polish=False)
     assert (off.polish, off.pass_cost, off.reserve) == (False, 0, 0)
     assert not iteration_cap(other_targets()["cortex-m4f"], "float", 6, 6, 20, 0.01, 2000).polish

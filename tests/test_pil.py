@@ -124,8 +124,9 @@ def test_measured_cost_data_is_current(cross, on_target):
     rel = np.abs(model - ins)[work] / ins[work]
     assert rel.size >= 2 and rel.max() <= cost.max_rel_error, (rel, "run make target-costs")
     # a pass is priced at least at what it costs, in iterations of the cap
-    assert g.data.settings.polish.pass_cost * cost.per_iteration_at(H) >= cost.per_pass_at(H)
-    np.testing.assert_array_less(its + g.data.settings.polish.pass_cost * passes, g.data.settings.max_iter + 1)
+    pol = g.data.settings.polish
+    assert pol.pass_cost * cost.per_iteration_at(H) >= pol.work_unit * cost.per_pass_at(H)
+    np.testing.assert_array_less(its * pol.work_unit + pol.pass_cost * passes, g.data.settings.max_iter * pol.work_unit + 1)
     # and the cap it derives keeps a solve at the cap within one control period of instructions
     assert (1 + cost.max_rel_error) * (cost.fixed_at(H) + g.data.settings.max_iter * cost.per_iteration_at(H)) \
         <= g.data.prob.ts * g.target.clock_hz
@@ -199,7 +200,7 @@ def test_mpcgen_pil_scenario_and_cost_at_the_cap(tmp_path, capsys):
     ins = np.array(report["per_sample"]["instructions"])
     cap = report["at_cap"]
     assert cap["status"] == "max_iter" and cap["polish_passes"] > 0 and cap["pass_cost"] >= 1
-    assert 0 <= cap["max_iter"] - cap["budget_spent"] < cap["pass_cost"]     # the whole budget, to a pass
+    assert 0 <= cap["max_iter"] * cap["work_unit"] - cap["budget_spent"] < cap["pass_cost"]   # all of it, to a pass
     assert its[cap["sample"]] == its.max() > 0
     # at least every flown solve (equal when a flown solve itself reached the board's derived cap)
     assert report["instructions_at_cap"] >= ins.max()

@@ -37,6 +37,8 @@ def test_board_polish_matches_twin_within_the_budget(config, tmp_path, cap):
     s = g.data.settings
     assert s.polish is not None and s.polish.pass_cost >= 1
     assert s.polish.reserve % s.polish.pass_cost == 0 and 1 <= s.polish.reserve // s.polish.pass_cost <= s.polish.passes
+    unit = s.polish.work_unit
+    assert unit > 1 and f"#define MPC_POLISH_WORK_UNIT {unit}" in (g.out_dir / "mpc_config.h").read_text()
     config_h = (g.out_dir / "mpc_config.h").read_text()
     assert f"#define MPC_POLISH_PASS_COST {s.polish.pass_cost}" in config_h
     assert f"#define MPC_MAX_ITER {s.max_iter}" in config_h
@@ -54,9 +56,9 @@ def test_board_polish_matches_twin_within_the_budget(config, tmp_path, cap):
         # the same bits but for rounding: an active state row's augmented-Lagrangian term (rho_p =
         # 100 x the weights in double) amplifies a last-bit difference to ~1e-8 N (the host too)
         assert np.abs(u - res.u).max() < 1e-6
-        work = info.iterations + s.polish.pass_cost * info.polish_passes
-        assert work <= s.max_iter                           # the budget holds, polish included
-        assert info.iterations <= s.max_iter - s.polish.reserve
+        work = info.iterations * unit + s.polish.pass_cost * info.polish_passes
+        assert work <= s.max_iter * unit                    # the budget holds, polish included
+        assert info.iterations * unit <= s.max_iter * unit - s.polish.reserve
         assert info.status in (SOLVED, MAX_ITER)
         assert np.all(u >= prob.u_min + prob.u_trim - 1e-12) and np.all(u <= prob.u_max + prob.u_trim + 1e-12)
         stats["capped"] += info.status == MAX_ITER

@@ -42,7 +42,8 @@ def flown_solver(config, target, float_type, build_dir, solver, say, host_cap: b
             # the flown controller in double: polished as the board's (same soft weight) and, with
             # the board's cap, spending it as the board does (its passes priced alike)
             pol = flown.settings.get("polish")
-            pricing = (pol["pass_cost"], pol["reserve"]) if pol and pol.get("pass_cost") and not host_cap else None
+            pricing = ((pol["pass_cost"], pol["reserve"], pol["work_unit"]) if pol and pol.get("pass_cost")
+                       and not host_cap else None)
             twin = obtain(same_settings(config, flown.settings, keep_cap=host_cap), "double", tag="pil",
                           polish=pol is not None, polish_pricing=pricing)
             loaded.append(twin)

@@ -76,12 +76,13 @@ def instructions_at_cap(config, settings: dict, target_name: str, float_type: st
     its, status = int(run.record.iterations[0]), int(run.record.status[0])
     passes = int(run.record.passes[0])
     kappa = int(polish["pass_cost"]) if polish else 0
-    work = its + kappa * passes
-    if (work <= max_iter - kappa) if kappa else its != max_iter:
+    unit = int(polish.get("work_unit", 1)) if polish else 1
+    work = its * unit + kappa * passes
+    if (work <= max_iter * unit - kappa) if kappa else its != max_iter:
         raise PilError(f"the iteration-cap build stopped after {its} iterations and {passes} polish passes "
-                       f"({work} of its budget of {max_iter})")
+                       f"({work} of its budget of {max_iter * unit} units)")
     return {"instructions": float(run.instructions[0]), "iterations": its, "max_iter": max_iter,
-            "polish_passes": passes, "pass_cost": kappa, "budget_spent": work,
+            "polish_passes": passes, "pass_cost": kappa, "work_unit": unit, "budget_spent": work,
             "status": STATUS_NAMES.get(status, f"status_{status}"), "sample": index,
             "stack_bytes": int(run.stack_bytes[0]), "systick_wraps": int(run.wraps[0]),
             "stack_note": "painted on the target; SysTick interrupts that land during the solve (systick_wraps) "

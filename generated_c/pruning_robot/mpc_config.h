@@ -51,8 +51,10 @@ typedef double mpc_float;
 #define MPC_POLISH_TOL_X 6.981317007977318e-10
 #define MPC_POLISH_TOL_XR 4.440892098500626e-16   /* a state row's tolerance: at least this x its bound's size */
 #define MPC_POLISH_TOL_Y 1e-09
-/* A pass's price in iterations of MPC_MAX_ITER (0: unpriced, the host), and the iterations kept
- * for the attempt at the cap: ADMM stops at MAX_ITER - POLISH_RESERVE (see MAX_ITER above). */
+/* The budget is MAX_ITER x POLISH_WORK_UNIT units: an iteration costs POLISH_WORK_UNIT, a pass
+ * POLISH_PASS_COST (0: unpriced, the host); ADMM stops POLISH_RESERVE units early, which keeps an
+ * attempt for the iterate at the cap (see MAX_ITER above). */
+#define MPC_POLISH_WORK_UNIT 1
 #define MPC_POLISH_PASS_COST 0
 #define MPC_POLISH_RESERVE 0
 #define MPC_POLISH_CG 0   /* multipliers by CG when a pass fails on them alone (float32's small rho) */

@@ -1317,8 +1317,9 @@ int mpc_solve_trace(const mpc_float x0[NX], const mpc_float ref[NXH],
     int iterations = 0;
     int accepted = 0, last = 0;
     int k, i, it;
-    /* the iterations stop at `stop`, which leaves POLISH_RESERVE for a last polish attempt */
-    const int warm_start = ws.warm, stop = MPC_MAX_ITER - MPC_POLISH_RESERVE;
+    /* the budget in POLISH_WORK_UNIT parts of an iteration; the iterations stop at `stop`, which
+     * leaves POLISH_RESERVE for a last polish attempt */
+    const int warm_start = ws.warm, stop = MPC_MAX_ITER * MPC_POLISH_WORK_UNIT - MPC_POLISH_RESERVE;
     int polished = 0, next_polish = 0, tried = -1;
     real pol_prim = (real)0, pol_dual = (real)0;
 
@@ -1383,7 +1384,7 @@ int mpc_solve_trace(const mpc_float x0[NX], const mpc_float ref[NXH],
         for (it = 1; !last && !polished; ++it) {
             admm_iteration(&prim, &pscale);
             iterations = it;
-            last = ++ws.work >= stop;
+            last = (ws.work += MPC_POLISH_WORK_UNIT) >= stop;
             if (cost_trace && it <= cost_trace_len) {
                 for (k = 0; k < H; ++k) {
                     for (i = 0; i < NU; ++i) {
@@ -1427,7 +1428,7 @@ int mpc_solve_trace(const mpc_float x0[NX], const mpc_float ref[NXH],
         /* at the cap: one last attempt on what is left of the budget (its reserve at least),
          * unless the final iterate was just tried */
         if (!polished && last && tried != iterations) {
-            polished = polish(&pol_prim, &pol_dual, MPC_MAX_ITER);
+            polished = polish(&pol_prim, &pol_dual, MPC_MAX_ITER * MPC_POLISH_WORK_UNIT);
         }
         if (polished) {
             adopt_polish();
