@@ -211,7 +211,7 @@ def solve_batch(data, T: Tables, base, c, lo_u, hi_u, lo_x, hi_x, x, y_u, y_x, l
     if s.polish is not None:
         sel = np.flatnonzero(run & warm)
         if sel.size:
-            try_polish(sel, stop, warm=True)      # the warm start's active set, before any iteration
+            try_polish(sel, stop // 2, warm=True)   # the warm start's active set, on half the iterations' budget
             tried[sel] = 0
     next_polish = np.zeros(nb, dtype=int)
     last = work >= stop
@@ -265,7 +265,7 @@ def solve_batch(data, T: Tables, base, c, lo_u, hi_u, lo_x, hi_x, x, y_u, y_x, l
                     status[sub[conv]] = SOLVED
                     run[sub[conv]] = False
                 else:
-                    sel = sub[conv & (it >= next_polish[sub])]
+                    sel = sub[conv & (it >= next_polish[sub]) & ~last[sub]]   # the last iteration: the cap's attempt
                     if sel.size:
                         try_polish(sel, stop)
                         failed = sel[~polished[sel]]
@@ -274,7 +274,7 @@ def solve_batch(data, T: Tables, base, c, lo_u, hi_u, lo_x, hi_x, x, y_u, y_x, l
                 if adapt and s.polish is not None:
                     # also at every rho step: the active set is often right long before eq (33)
                     # holds (measured: median 34 -> 25 iterations over the full state bounds)
-                    sel = sub[run[sub] & (it >= next_polish[sub])]
+                    sel = sub[run[sub] & (it >= next_polish[sub]) & ~last[sub]]
                     if sel.size:
                         try_polish(sel, stop)
                         failed = sel[~polished[sel]]

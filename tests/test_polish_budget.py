@@ -60,6 +60,11 @@ def test_board_polish_matches_twin_within_the_budget(config, tmp_path, cap):
         assert work <= s.max_iter * unit                    # the budget holds, polish included
         assert info.iterations * unit <= s.max_iter * unit - s.polish.reserve
         assert info.status in (SOLVED, MAX_ITER)
+        if info.status == MAX_ITER:
+            # the iterate at the cap got its attempt, on the reserve: a warm attempt takes at most
+            # half the iterations' budget and none runs at the last iteration, so it cannot be skipped
+            stop = s.max_iter * unit - s.polish.reserve
+            assert info.iterations >= 1 and work >= stop + s.polish.pass_cost
         assert np.all(u >= prob.u_min + prob.u_trim - 1e-12) and np.all(u <= prob.u_max + prob.u_trim + 1e-12)
         stats["capped"] += info.status == MAX_ITER
         stats["passes"] += info.polish_passes
