@@ -2,7 +2,8 @@
 
 A board in codegen/targets.toml carries its clock and the generated solver's measured cost on it
 (SolverCost: instructions ~ fixed(H) + per_iteration(H) x iterations + per_pass(H) x polish passes,
-fitted from PIL runs by `make target-costs`).  The cap is a budget in iterations: a polish pass is
+fitted from PIL runs of three robots by `make target-costs`; per_pass is a full pass's cost, what a
+pass of a solve at the cap costs, not the flown solves' cheaper mean).  The cap is a budget in iterations: a polish pass is
 priced as POLISH_PASS_COST = ceil(per_pass / per_iteration) iterations of it (the C and its twin
 count both in ws.work and start a pass only while the budget can pay for it), and ADMM stops
 early enough that the iterate at the cap still gets a whole attempt (POLISH_PASSES passes, or as
@@ -112,7 +113,7 @@ def iteration_cap(target: Target, float_type: str, nx: int, nu: int, horizon: in
         f"  per iteration {cost.per_iteration[0]:.0f} + {cost.per_iteration[1]:.0f} H = {per_it:.0f} instructions.",
         f"cap = floor((budget / {margin:.3f} - fixed) / per iteration) = {derived}"
         + (f", at most the robot file's solver.max_iter {robot_max_iter}: {cap}." if derived > robot_max_iter else "."),
-        *([f"Polish passes: {per_pass:.0f} instructions each (make target-costs), priced as "
+        *([f"Polish passes: {per_pass:.0f} instructions each (a full re-solve and check, make target-costs), priced as "
            f"POLISH_PASS_COST = ceil({unit} x {per_pass:.0f} / {per_it:.0f}) = {kappa} of the cap's {unit} units "
            f"per iteration; ADMM stops at {unit} x {cap} - {reserve} units (POLISH_RESERVE: {kept} passes kept "
            f"for the attempt at the cap)."]

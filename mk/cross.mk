@@ -31,12 +31,15 @@ pil: $(STAMP)
 		--build-dir $(OUT)/pil/$(TARGET) --json $(OUT)/pil/$(TARGET).json
 
 # make target-costs [TARGET_COSTS_ARGS="--target cortex-m4f --horizons 10,20,30"]: measure the
-# solver's instructions on every emulated board (PIL, QEMU -icount) at a few horizons, fit
-# instructions = fixed(H) + per_iteration(H) x iterations and rewrite the cost tables of
-# codegen/targets.toml (the generator derives MPC_MAX_ITER from them; generate never measures).
+# solver's instructions on every emulated board (PIL, QEMU -icount) at a few horizons, on the
+# shipped robot and the test robots (one fit, so its margin covers all three), fit
+# instructions = fixed(H) + per_iteration(H) x iterations + per_pass(H) x polish passes and rewrite
+# the cost tables of codegen/targets.toml (the generator derives MPC_MAX_ITER from them; generate
+# never measures).
 TARGET_COSTS_ARGS ?=
+TARGET_COSTS_ROBOTS ?= tests/robots/heavy_saw.toml tests/robots/light_agile.toml
 .PHONY: target-costs
 target-costs: $(STAMP)
 	@$(CROSS_TOOLCHAIN_CHECK)
 	@$(PIL_QEMU_CHECK)
-	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m firmware_sim.pil.costs $(TARGET_COSTS_ARGS)
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m firmware_sim.pil.costs $(foreach r,$(TARGET_COSTS_ROBOTS),--also-robot $(r)) $(TARGET_COSTS_ARGS)

@@ -139,6 +139,25 @@ def test_fit_recovers_known_costs():
     np.testing.assert_allclose(fit["per_pass"], [900, 70], rtol=1e-9)
     assert fit["max_rel_error"] < 1e-12
     assert fit["solves"] == sum(int(((k > 0) | (n > 0)).sum()) for k, n in zip(its, pas))
+    # cap builds whose passes cost more (a full re-solve and check): passes are priced at those,
+    # and the margin is one-sided, so the flown solves' cheaper passes do not widen it
+    full = [np.zeros(40, dtype=bool) for _ in horizons]
+    for h, k, n, i, f in zip(horizons, its, pas, ins, full):
+        f[:10] = True
+        n[:10] = np.maximum(n[:10], 1)
+        i[:10] = 1000 + 500 * h + (300 + 40 * h) * k[:10] + (2000 + 150 * h) * n[:10]
+        i[10:] = 1000 + 500 * h + (300 + 40 * h) * k[10:] + (900 + 70 * h) * n[10:]
+    fit = fit_costs(horizons, ins, its, pas, full)
+    np.testing.assert_allclose(fit["per_pass"], [2000, 150], rtol=0.05)
+    np.testing.assert_array_less(fit["per_pass"][0] + fit["per_pass"][1] * np.array(horizons),
+                                 2000 + 150 * np.array(horizons) + 1e-6 + 0.05 * (2000 + 150 * np.array(horizons)))
+    model = [fit["fixed"][0] + fit["fixed"][1] * h + (fit["per_iteration"][0] + fit["per_iteration"][1] * h) * k
+             + (fit["per_pass"][0] + fit["per_pass"][1] * h) * n for h, k, n in zip(horizons, its, pas)]
+    work = [k + n * (fit["per_pass"][0] + fit["per_pass"][1] * h) / (fit["per_iteration"][0] + fit["per_iteration"][1] * h)
+            for h, k, n in zip(horizons, its, pas)]
+    for m, i, w in zip(model, ins, work):
+        big = w >= 20
+        assert np.all(i[big] <= (1 + fit["max_rel_error"]) * m[big] * (1 + 1e-12))   # the margin bounds them
     with pytest.raises(ValueError, match="too few solves"):
         fit_costs((10, 20), [np.ones(3), np.ones(3)], [np.zeros(3, int), np.zeros(3, int)],
                   [np.zeros(3, int), np.zeros(3, int)])

@@ -20,6 +20,7 @@ from codegen.admm import MAX_ITER
 import pytest
 
 from codegen.render import GenerateOptions, data_arrays, generate
+from firmware_sim.pil.costs import MARGIN_WORK
 from firmware_sim.pil.cross import ALLOWED_UNDEFINED, Bounds, _run, _tool, build_firmware, size_report
 from firmware_sim.pil.protocol import count_vectors
 from firmware_sim.pil.qemu import run_firmware
@@ -120,9 +121,13 @@ def test_measured_cost_data_is_current(cross, on_target):
     H = g.data.prob.horizon
     assert cost.per_pass is not None and g.data.settings.polish is not None     # the board polishes, priced
     model = cost.fixed_at(H) + cost.per_iteration_at(H) * its + cost.per_pass_at(H) * passes
+    # the margin bounds every solve the size of one at a cap (firmware_sim/pil/costs.py MARGIN_WORK),
+    # and a smaller one costs at most what the margin allows a solve of that size
+    size = its + passes * cost.per_pass_at(H) / cost.per_iteration_at(H)
+    floor = cost.fixed_at(H) + MARGIN_WORK * cost.per_iteration_at(H)
+    over = ins / np.maximum(model, floor) - 1.0
     work = (its > 0) | (passes > 0)
-    rel = np.abs(model - ins)[work] / ins[work]
-    assert rel.size >= 2 and rel.max() <= cost.max_rel_error, (rel, "run make target-costs")
+    assert (size >= MARGIN_WORK).any() and over[work].max() <= cost.max_rel_error, (over[work], "run make target-costs")
     # a pass is priced at least at what it costs, in iterations of the cap
     pol = g.data.settings.polish
     assert pol.pass_cost * cost.per_iteration_at(H) >= pol.work_unit * cost.per_pass_at(H)

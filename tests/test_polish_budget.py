@@ -58,7 +58,7 @@ def test_board_polish_matches_twin_within_the_budget(config, tmp_path, cap):
         assert np.abs(u - res.u).max() < 1e-6
         work = info.iterations * unit + s.polish.pass_cost * info.polish_passes
         assert work <= s.max_iter * unit                    # the budget holds, polish included
-        assert info.iterations * unit <= s.max_iter * unit - s.polish.reserve
+        assert info.iterations * unit < s.max_iter * unit - s.polish.reserve + unit    # ADMM stops at the reserve
         assert info.status in (SOLVED, MAX_ITER)
         if info.status == MAX_ITER:
             # the iterate at the cap got its attempt, on the reserve: a warm attempt takes at most

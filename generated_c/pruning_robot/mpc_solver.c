@@ -1377,7 +1377,9 @@ int mpc_solve_trace(const mpc_float x0[NX], const mpc_float ref[NXH],
             ws.z_x[i] = clampr(ws.gx[i], ws.lo_x[i], ws.hi_x[i]);
         }
         if (warm_start) {
-            polished = polish_warm(&pol_prim, &pol_dual, stop);   /* the warm start's active set, before any iteration */
+            /* the warm start's active set, before any iteration, on at most half of the iterations'
+             * budget: a wrong guess must not leave ADMM nothing (priced builds; the host ignores it) */
+            polished = polish_warm(&pol_prim, &pol_dual, stop / 2);
             tried = 0;
         }
         last = ws.work >= stop;
@@ -1400,8 +1402,9 @@ int mpc_solve_trace(const mpc_float x0[NX], const mpc_float ref[NXH],
                 if (prim_ok || adapt || last) {
                     dual_residual(&dual, &dscale);
                     if (prim_ok && dual <= eps_abs + eps_rel * dscale) {
-                        /* eq (33) met: check the active set it suggests by an exact solve */
-                        if (it >= next_polish) {
+                        /* eq (33) met: check the active set it suggests by an exact solve
+                         * (at the last iteration the attempt at the cap takes it, on its reserve) */
+                        if (it >= next_polish && !last) {
                             if (polish(&pol_prim, &pol_dual, stop)) {
                                 polished = 1;
                                 break;
@@ -1412,7 +1415,7 @@ int mpc_solve_trace(const mpc_float x0[NX], const mpc_float ref[NXH],
                     }
                     if (adapt) {
                         /* also at every rho step: the active set is often right before eq (33) holds */
-                        if (it >= next_polish) {
+                        if (it >= next_polish && !last) {
                             if (polish(&pol_prim, &pol_dual, stop)) {
                                 polished = 1;
                                 break;
