@@ -193,11 +193,14 @@ def solve_batch(data, T: Tables, base, c, lo_u, hi_u, lo_x, hi_x, x, y_u, y_x, l
         """Polish the samples ``sel`` (indices) within ``limit``; the successful ones stop.
         ``warm``: from the shifted warm start, before any iteration."""
         if kappa:
-            sel = sel[work[sel] + kappa <= limit]      # an attempt needs at least one pass
+            lim = limit[sel] if np.ndim(limit) else limit
+            ok = work[sel] + kappa <= lim                 # an attempt needs at least one pass
+            sel = sel[ok]
+            lim = lim[ok] if np.ndim(lim) else lim
             if sel.size == 0:
                 return
         attempts[sel] += 1
-        allow = (limit - work[sel]) // kappa if kappa else None
+        allow = (lim - work[sel]) // kappa if kappa else None
         r = polish(A, B, W, data.input2, c[sel], lo_u[sel], hi_u[sel], lo_x[sel], hi_x[sel], s.soft_weight,
                    z_u[sel], z_x[sel], y_u[sel], y_x[sel], s.polish, q_norm[sel], warm=warm, tail=tail, allow=allow)
         passes[sel] += r.passes
@@ -267,7 +270,7 @@ def solve_batch(data, T: Tables, base, c, lo_u, hi_u, lo_x, hi_x, x, y_u, y_x, l
                 else:
                     sel = sub[conv & (it >= next_polish[sub]) & ~last[sub]]   # the last iteration: the cap's attempt
                     if sel.size:
-                        try_polish(sel, stop)
+                        try_polish(sel, work + (stop - work) // 2)   # half of what is left
                         failed = sel[~polished[sel]]
                         next_polish[failed] = it + s.adapt_interval
                         tried[failed] = it
@@ -276,7 +279,7 @@ def solve_batch(data, T: Tables, base, c, lo_u, hi_u, lo_x, hi_x, x, y_u, y_x, l
                     # holds (measured: median 34 -> 25 iterations over the full state bounds)
                     sel = sub[run[sub] & (it >= next_polish[sub]) & ~last[sub]]
                     if sel.size:
-                        try_polish(sel, stop)
+                        try_polish(sel, work + (stop - work) // 2)   # half of what is left
                         failed = sel[~polished[sel]]
                         next_polish[failed] = it + s.adapt_interval
                         tried[failed] = it

@@ -7,10 +7,11 @@ pass of a solve at the cap costs, not the flown solves' cheaper mean).  The cap 
 priced as POLISH_PASS_COST = ceil(per_pass / per_iteration) iterations of it (the C and its twin
 count both in ws.work and start a pass only while the budget can pay for it), and ADMM stops
 early enough that the iterate at the cap still gets a whole attempt (POLISH_PASSES passes, or as
-many as leave MIN_SANE_ITERATIONS to ADMM).  Measured on the M4F at H = 20, sawing flight, float32:
-a reserve of 2 passes left 4 take-off steps at the cap 3e-2 N off the optimum, a whole attempt none
-(worst 1.7e-4 N); fewer passes per attempt before the cap, to give ADMM more iterations, made it
-far worse (2.7 N: the class corrections find the active set, ADMM's extra iterations do not).  The cap is the largest iteration count whose modelled solve, with the
+many as leave MIN_ADMM_ITERATIONS to ADMM); an attempt before the cap spends at most half of what
+is left before that point (measured, M4F float32 H = 20 sawing flight: a failing warm attempt
+had spent the whole ADMM budget on the take-off steps, 10 N off at the cap; the interim attempts'
+half took the steps at the cap from 9 to 5, a reserve of 7 passes to none; see
+MIN_ADMM_ITERATIONS).  The cap is the largest iteration count whose modelled solve, with the
 fit's largest relative error added, fits in the budget's instructions at the board's clock
 (one instruction per cycle: instructions are a lower bound on cycles; the estimated cycles at
 the board's assumed cycles-per-instruction are stated beside it).  The host, and a board without
@@ -29,6 +30,11 @@ from .robot import ConfigError
 from .targets import Target
 
 MIN_SANE_ITERATIONS = 10     # below this even a warm-started constrained solve rarely converges
+# ADMM iterations kept before the attempt at the cap: the reserve takes the rest, up to a whole
+# attempt.  The attempt's class corrections find a constrained step's active set, ADMM's iterations
+# only give it a guess (measured, M4F float32 H = 20 sawing flight, a pass 3.6 iterations: a reserve
+# of 3 / 4 / 5 / 6 passes left 74 / 65 / 31 / 5 steps at the cap, 7 passes with 8 iterations none)
+MIN_ADMM_ITERATIONS = 5
 # work units per iteration: a pass is priced to 1/16 of an iteration (whole iterations wasted up to
 # one per pass: measured 2.06 iterations per pass at H = 20 priced as 3 left ADMM 12 of 33)
 WORK_UNIT = 16
@@ -91,13 +97,16 @@ def iteration_cap(target: Target, float_type: str, nx: int, nu: int, horizon: in
     per_pass = cost.per_pass_at(horizon) if polish else None
     unit = WORK_UNIT if per_pass is not None else 1
     kappa = 0 if per_pass is None else max(1, math.ceil(unit * per_pass / per_it))
-    kept = min(POLISH_PASSES, (unit * (cap - MIN_SANE_ITERATIONS)) // kappa) if kappa else 0
-    reserve = kappa * kept
+    # ADMM stops at the first iteration that reaches the reserve, up to unit - 1 units into it: the
+    # reserve has that slack on top of its passes, so the attempt at the cap gets all `kept`
+    slack = unit - 1
+    kept = min(POLISH_PASSES, (unit * (cap - MIN_ADMM_ITERATIONS) - slack) // kappa) if kappa else 0
+    reserve = kappa * kept + slack if kept >= 1 else 0
     if kappa and kept < 1:
         where = f"{source}: " if source else ""
         raise ConfigError(
             f"{where}{name} on {target.name} leaves a cap of {cap} iterations: with a polish pass at {kappa} of "
-            f"them kept for the attempt at the cap, below the {MIN_SANE_ITERATIONS} ADMM iterations a sane solve "
+            f"them kept for the attempt at the cap, below the {MIN_ADMM_ITERATIONS} ADMM iterations a sane solve "
             "needs: give a larger --budget-us or a shorter horizon")
     worst = margin * (fixed + cap * per_it)
     cycles = target.cpi * worst
@@ -116,7 +125,8 @@ def iteration_cap(target: Target, float_type: str, nx: int, nu: int, horizon: in
         *([f"Polish passes: {per_pass:.0f} instructions each (a full re-solve and check, make target-costs), priced as "
            f"POLISH_PASS_COST = ceil({unit} x {per_pass:.0f} / {per_it:.0f}) = {kappa} of the cap's {unit} units "
            f"per iteration; ADMM stops at {unit} x {cap} - {reserve} units (POLISH_RESERVE: {kept} passes kept "
-           f"for the attempt at the cap)."]
+           f"for the attempt at the cap, + {unit - 1} for ADMM's last iteration; an attempt before it spends at most "
+           f"half of what is left before it)."]
           if per_pass is not None else []),
         f"A solve at the cap: at most {worst:.0f} instructions (instructions are a lower bound on cycles).",
         f"Estimated cycles at {target.cpi:g} cycles per instruction: {cycles:.0f} = {1e6 * cycles / target.clock_hz:.0f} us,",

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import codegen.targets as targets_mod
-from codegen.budget import MIN_SANE_ITERATIONS, WORK_UNIT, iteration_cap
+from codegen.budget import MIN_ADMM_ITERATIONS, MIN_SANE_ITERATIONS, WORK_UNIT, iteration_cap
 from codegen.polish import POLISH_PASSES
 from codegen.cli import main
 from codegen.robot import ConfigError
@@ -166,24 +166,26 @@ def test_fit_recovers_known_costs():
 def test_polish_passes_are_priced_from_the_cost_data():
     """With per_pass in the cost table the board polishes: a pass costs ceil(per_pass / per_iteration)
     iterations of the same cap, and ADMM keeps a whole attempt's passes (or as many as leave
-    MIN_SANE_ITERATIONS to ADMM) for the attempt at the cap."""
+    MIN_ADMM_ITERATIONS to ADMM) for the attempt at the cap."""
     text = targets_file().read_text(encoding="utf-8").split(BEGIN)[0]
     m4f = parse_targets(text + OTHER_COST + "per_pass = [20000.0, 9000.0]\n")["cortex-m4f"]
     for horizon in (8, 20):
         cap = iteration_cap(m4f, "float", 6, 6, horizon, 0.01, 2000)
         kappa = math.ceil(WORK_UNIT * (20000.0 + 9000.0 * horizon) / (5000.0 + 2500.0 * horizon))
         assert cap.polish and cap.max_iter == expected_cap(0.01, 168e6, horizon)
-        kept = min(POLISH_PASSES, WORK_UNIT * (cap.max_iter - MIN_SANE_ITERATIONS) // kappa)
-        assert kept >= 1 and cap.pass_cost == kappa and cap.reserve == kept * kappa and cap.work_unit == WORK_UNIT
+        kept = min(POLISH_PASSES, (WORK_UNIT * (cap.max_iter - MIN_ADMM_ITERATIONS) - (WORK_UNIT - 1)) // kappa)
+        assert kept >= 1 and cap.pass_cost == kappa and cap.work_unit == WORK_UNIT
+        assert cap.reserve == kept * kappa + WORK_UNIT - 1      # ADMM's last iteration may reach into it
         assert f"= {kappa} of the cap's {WORK_UNIT} units" in " ".join(" ".join(cap.note).split())
     off = iteration_cap(m4f, "float", 6, 6, 20, 0.01, 2000, polish=False)
     assert (off.polish, off.pass_cost, off.reserve) == (False, 0, 0)
     assert not iteration_cap(other_targets()["cortex-m4f"], "float", 6, 6, 20, 0.01, 2000).polish
     # a budget whose cap the reserve would eat is refused, naming the polish
     per_it = 5000.0 + 2500.0 * 20
-    tight = 1e6 * 1.08 * (30000 + 4000 * 20 + (MIN_SANE_ITERATIONS + 2.5) * per_it) / 168e6
-    with pytest.raises(ConfigError, match=r"kept for the attempt at the cap, below the 10 ADMM iterations"):
-        iteration_cap(m4f, "float", 6, 6, 20, 0.01, 2000, tight)
+    tight = 1e6 * 1.08 * (30000 + 4000 * 20 + (MIN_SANE_ITERATIONS + 0.5) * per_it) / 168e6
+    dear = parse_targets(text + OTHER_COST + "per_pass = [20000.0, 15000.0]\n")["cortex-m4f"]   # 5.8 iterations a pass
+    with pytest.raises(ConfigError, match=r"kept for the attempt at the cap, below the 5 ADMM iterations"):
+        iteration_cap(dear, "float", 6, 6, 20, 0.01, 2000, tight)
 
 
 def test_write_costs_rewrites_only_its_block(tmp_path):

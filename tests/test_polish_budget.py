@@ -36,8 +36,9 @@ def test_board_polish_matches_twin_within_the_budget(config, tmp_path, cap):
     assert g.data.settings.max_iter == cap
     s = g.data.settings
     assert s.polish is not None and s.polish.pass_cost >= 1
-    assert s.polish.reserve % s.polish.pass_cost == 0 and 1 <= s.polish.reserve // s.polish.pass_cost <= s.polish.passes
     unit = s.polish.work_unit
+    kept, slack = divmod(s.polish.reserve - (unit - 1), s.polish.pass_cost)
+    assert slack == 0 and 1 <= kept <= s.polish.passes       # whole passes, + unit - 1 for ADMM's last iteration
     assert unit > 1 and f"#define MPC_POLISH_WORK_UNIT {unit}" in (g.out_dir / "mpc_config.h").read_text()
     config_h = (g.out_dir / "mpc_config.h").read_text()
     assert f"#define MPC_POLISH_PASS_COST {s.polish.pass_cost}" in config_h
@@ -65,6 +66,7 @@ def test_board_polish_matches_twin_within_the_budget(config, tmp_path, cap):
             # half the iterations' budget and none runs at the last iteration, so it cannot be skipped
             stop = s.max_iter * unit - s.polish.reserve
             assert info.iterations >= 1 and work >= stop + s.polish.pass_cost
+            assert info.polish_passes >= kept or s.max_iter * unit - work < s.polish.pass_cost
         assert np.all(u >= prob.u_min + prob.u_trim - 1e-12) and np.all(u <= prob.u_max + prob.u_trim + 1e-12)
         stats["capped"] += info.status == MAX_ITER
         stats["passes"] += info.polish_passes

@@ -1398,6 +1398,10 @@ int mpc_solve_trace(const mpc_float x0[NX], const mpc_float ref[NXH],
             if (it % MPC_CHECK_INTERVAL == 0 || last) {
                 /* The dual residual costs two adjoint passes: only when it can matter. */
                 const int prim_ok = prim <= eps_abs + eps_rel * pscale;
+                /* an attempt before the cap spends at most half of what is left before `stop`: a
+                 * wrong guess must leave ADMM iterations to improve it (priced builds; the host
+                 * ignores limits) */
+                const int half = ws.work + (stop - ws.work) / 2;
                 const int adapt = it % MPC_ADAPT_INTERVAL == 0;
                 if (prim_ok || adapt || last) {
                     dual_residual(&dual, &dscale);
@@ -1405,7 +1409,7 @@ int mpc_solve_trace(const mpc_float x0[NX], const mpc_float ref[NXH],
                         /* eq (33) met: check the active set it suggests by an exact solve
                          * (at the last iteration the attempt at the cap takes it, on its reserve) */
                         if (it >= next_polish && !last) {
-                            if (polish(&pol_prim, &pol_dual, stop)) {
+                            if (polish(&pol_prim, &pol_dual, half)) {
                                 polished = 1;
                                 break;
                             }
@@ -1416,7 +1420,7 @@ int mpc_solve_trace(const mpc_float x0[NX], const mpc_float ref[NXH],
                     if (adapt) {
                         /* also at every rho step: the active set is often right before eq (33) holds */
                         if (it >= next_polish && !last) {
-                            if (polish(&pol_prim, &pol_dual, stop)) {
+                            if (polish(&pol_prim, &pol_dual, half)) {
                                 polished = 1;
                                 break;
                             }
