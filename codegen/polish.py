@@ -40,6 +40,21 @@ passes the classes stay (a CG iterate's multiplier signs are transient).  The fi
 attempt is unchanged.  Only where ρ_p is small (``PolishSettings.cg``: float32); double's ρ_p
 makes the AL step converge in a pass or two.
 
+The host's float32 goes further (``passes`` above POLISH_PASSES, render.py): its CG stalled at a
+mismatch of 1e-5..3e-5 on heavy_saw samples that then ran to the cap.  Two causes, measured there:
+(1) λ summed into the linear terms whose entries reach 1e6 (the stage weights times the deviations;
+0.06 a float32 ulp) and the Riccati recursion's rounding made X(λ) off by 1-7 ulps in a way that
+varies with λ (the U solved off by 150 ulps): the first failed pass with unchanged classes is the
+base (U → u0 at the multipliers l0) and later solves are corrections, the LQ problem with the linear
+term dl alone (c, bounds, ±w and ρ_p b all 0), U = u0 + dU: u0's error is then a constant the
+multipliers absorb (the U error constant across the passes of an attempt, 8e-5 N); (2) S's
+eigenvalues (7.9e-4 and 5e-7..5e-6 there: ρ_p bounds the large ones at 1/ρ_p) make the CG's steps
+(≈ 1 / the small ones) amplify the remaining ulp-sized noise of X − b along the large ones by their
+ratio (a simulation of this CG on that S: noise of 1e-8 already stalls it).  With at most
+passes − POLISH_PASSES active rows, S is measured instead, one probe solve a column (dl = τ e_j),
+symmetrised and LDL'-factorised, and the multipliers take Newton steps dl += (−S)^-1 (X − b), which
+leave X − b at about the noise (the CG stays for more rows, on dl).
+
 The recursion is the standard (not Joseph) form over each stage's free inputs.  Where every stage
 from some k on has every input free and no active state row (the free tail), the problem there is
 the unconstrained one, whose factor is the generator's data: those stages take its gains, and
@@ -78,6 +93,10 @@ class PolishSettings:
 
 
 POLISH_PASSES = 8           # checked exact solves per attempt (AL refinements and class corrections)
+# the host's float32 (the multipliers' CG): passes beyond POLISH_PASSES, and the most active state
+# rows whose S it measures (one probe solve a row, then Newton steps; module docstring).  Measured,
+# check --samples 200 at 0.5 x the bounds: at most 7 active rows at H = 20; at the full bounds up to 20
+POLISH_SCHUR_PASSES = 24
 # ρ_p of the active state rows over the largest stage-weight entry, per float type (double: True).
 # An active row's multiplier estimate λ + ρ_p (x − b) carries ρ_p times the rounding of x: in
 # float32 (x to ~6e-8 of its size) a ρ_p far above the weights makes that noise the stationarity
@@ -250,6 +269,89 @@ def _bmax(a):
     return np.abs(a).reshape(a.shape[0], -1).max(axis=1, initial=0.0)
 
 
+class _Schur:
+    """-S measured on one QP's active rows (the C's pc.sm, pc.g0, pc.ai, pc.col): a probe solve
+    per column at dl = tau e_j, then the Newton steps dl += (-S)^-1 (X - b)."""
+
+    def __init__(self, rows, g0, tau):
+        self.ai, self.g0, self.tau, self.col = rows, g0, tau, 0
+        self.S = np.zeros((rows.size, rows.size))
+        self.L = None
+
+    def column(self, g, dl, lam, l0) -> bool:
+        """Column col from the probe's X - b ``g``; the next probe in dl, lam (one QP's views), or
+        after the last the factor and the Newton step from the base (False: a breakdown, dl = 0)."""
+        gf, dlf, lf, l0f = g.reshape(-1), dl.reshape(-1), lam.reshape(-1), l0.reshape(-1)
+        r = self.ai[self.col]
+        self.S[:, self.col] = (self.g0 - gf[self.ai]) / self.tau
+        dlf[r], lf[r] = 0.0, l0f[r]
+        self.col += 1
+        if self.col < self.ai.size:
+            q = self.ai[self.col]
+            dlf[q], lf[q] = self.tau, l0f[q] + self.tau
+            return True
+        Ss = np.tril(0.5 * (self.S + self.S.T)) + np.tril(0.5 * (self.S + self.S.T), -1).T
+        if not np.isfinite(Ss).all():
+            return False
+        try:
+            self.L = np.linalg.cholesky(Ss)
+        except np.linalg.LinAlgError:
+            return False
+        self.newton(self.g0, dl, lam, l0)
+        return True
+
+    def newton(self, gv, dl, lam, l0) -> None:
+        """dl += (-S)^-1 gv on the active rows, lam = l0 + dl."""
+        v = np.linalg.solve(self.L.T, np.linalg.solve(self.L, gv))
+        dlf, lf, l0f = dl.reshape(-1), lam.reshape(-1), l0.reshape(-1)
+        dlf[self.ai] += v
+        lf[self.ai] = l0f[self.ai] + dlf[self.ai]
+
+
+def _newton_or_cg(A, B, U, g, b_x, step, todo, act, lam, lam_solved, s, p_, phase, acc, base, u0, l0, dl, schur,
+                  p_dir, tau, rr, pr) -> None:
+    """The multipliers after a failed pass with unchanged classes, with the passes to measure S (the
+    C's polish_cg_step): the first such pass is the base (U -> u0, its multipliers l0, X recomputed
+    by forced_response); S measured where at most passes - POLISH_PASSES rows are active and their
+    probes and a Newton iterate fit in the passes left, then Newton steps; else CG steps on dl."""
+    left = s.passes - p_ - 1
+    smax = min(g.shape[1] * g.shape[2], s.passes - POLISH_PASSES)
+    for j in np.flatnonzero(step):
+        q = todo[j]
+        gq, aq = g[j], act[j]
+        if not base[q]:
+            u0[q], l0[q], dl[q], base[q] = U[j], lam_solved[j], 0.0, True
+            if not acc[q]:              # its residual as the later ones are measured
+                gq = np.where(aq, forced_response(A, B, U[j][None])[0] - b_x[j], 0.0)
+            acc[q] = True
+            rows = np.flatnonzero(aq.reshape(-1))
+            if 0 < rows.size <= smax and rows.size < left:
+                t_ = max(1.0, float(np.abs(l0[q].reshape(-1)[rows]).max()))
+                schur[q] = _Schur(rows, gq.reshape(-1)[rows].copy(), t_)
+                dl[q].reshape(-1)[rows[0]] = t_
+                lam[q] = np.where(aq, l0[q] + dl[q], lam[q])
+                phase[q] = 3
+                continue
+        if phase[q] >= 3:               # a Newton iterate failed: refine
+            schur[q].newton(gq.reshape(-1)[schur[q].ai], dl[q], lam[q], l0[q])
+            phase[q] = 4
+            continue
+        gg = float(_seqsum((gq * gq)[None])[0])
+        cont = phase[q] != 0 and rr[q] > 0.0 and gg <= rr[q]
+        beta = gg / rr[q] if cont else 0.0
+        p_new = gq + beta * p_dir[q]
+        pmax = float(np.abs(p_new).max())
+        lam[q] = np.where(aq, l0[q] + dl[q], lam[q])              # the multipliers this pass solved with
+        p_dir[q], rr[q], pr[q] = p_new, gg, float(_seqsum((p_new * gq)[None])[0])
+        if not pmax > 0.0:              # g = 0: the failure is not the multipliers'
+            phase[q] = 0
+            continue
+        tau[q] = max(1.0, float(np.abs(np.where(aq, lam[q], 0.0)).max())) / pmax
+        dl[q] = np.where(aq, dl[q] + tau[q] * p_new, dl[q])
+        lam[q] = np.where(aq, l0[q] + dl[q], lam[q])
+        phase[q] = 1
+
+
 def polish(A, B, W, R, c, lo_u, hi_u, lo_x, hi_x, w, z_u, z_x, y_u, y_x, settings: PolishSettings,
            q_norm, warm: bool = False, tail: RiccatiFactor | None = None, allow=None) -> PolishResult:
     """Classify from the iterates, then up to ``settings.passes`` checked equality solves; a QP
@@ -273,6 +375,11 @@ def polish(A, B, W, R, c, lo_u, hi_u, lo_x, hi_x, w, z_u, z_x, y_u, y_x, setting
     # attempt's first failed pass with unchanged classes on
     phase, acc = np.zeros(nb, dtype=np.int8), np.zeros(nb, dtype=bool)
     p_dir, tau, rr, pr = np.zeros(z_x.shape), np.ones(nb), np.zeros(nb), np.zeros(nb)
+    # with the passes to measure S (the host's float32, POLISH_SCHUR_PASSES): a failed pass with
+    # unchanged classes is the base (u0 solved at l0), the later solves corrections dU(dl)
+    ext = s.cg and s.passes > POLISH_PASSES
+    base, u0, l0, dl = np.zeros(nb, dtype=bool), np.zeros(z_u.shape), np.zeros(z_x.shape), np.zeros(z_x.shape)
+    schur: dict[int, _Schur] = {}
     todo = np.flatnonzero(allow > 0)
     for p_ in range(s.passes):
         todo = todo[allow[todo] > p_]
@@ -282,19 +389,38 @@ def polish(A, B, W, R, c, lo_u, hi_u, lo_x, hi_x, w, z_u, z_x, y_u, y_x, setting
         ct, cu, cx = c[todo], iu[todo], ix[todo]
         lo_ut, hi_ut, lo_xt, hi_xt = lo_u[todo], hi_u[todo], lo_x[todo], hi_x[todo]
         U, X = equality_solve(A, B, W, R, ct, cu, cx, lam[todo], lo_ut, hi_ut, lo_xt, hi_xt, w, s.rho, tail)
+        bt = base[todo]
+        if bt.any():                       # corrections: the linear term dl alone, U = u0 + dU
+            z = np.zeros_like
+            dU, _ = equality_solve(A, B, W, R, z(ct[bt]), cu[bt], cx[bt], dl[todo[bt]], z(lo_ut[bt]), z(hi_ut[bt]),
+                                   z(lo_xt[bt]), z(hi_xt[bt]), 0.0, s.rho, tail)
+            U[bt] = u0[todo[bt]] + dU
         if acc[todo].any():
             X = np.where(acc[todo][:, None, None], forced_response(A, B, U), X)
         act = np.abs(cx) == 1
         b_x = np.where(cx > 0, hi_xt, lo_xt)
         g = np.where(act, X - b_x, 0.0)
-        probe = phase[todo] == 1
-        if probe.any():                    # S p = (r - g) / tau: the exact step along p, no check
-            sel = todo[probe]
-            pq = (pr[sel] - _seqsum(p_dir[sel] * g[probe])) / tau[sel]
+        probe = (phase[todo] == 1) | (phase[todo] == 3)
+        cgp = phase[todo] == 1
+        if cgp.any():                      # S p = (r - g) / tau: the exact step along p, no check
+            sel = todo[cgp]
+            pq = (pr[sel] - _seqsum(p_dir[sel] * g[cgp])) / tau[sel]
             with np.errstate(divide="ignore", invalid="ignore"):
                 alpha = np.where(pq > 0.0, rr[sel] / pq, 0.0)
-            lam[sel] = np.where(act[probe], lam[sel] + (alpha - tau[sel])[:, None, None] * p_dir[sel], lam[sel])
+            step_ = (alpha - tau[sel])[:, None, None] * p_dir[sel]
+            if ext:
+                dl[sel] = np.where(act[cgp], dl[sel] + step_, dl[sel])
+                lam[sel] = np.where(act[cgp], l0[sel] + dl[sel], lam[sel])
+            else:
+                lam[sel] = np.where(act[cgp], lam[sel] + step_, lam[sel])
             phase[sel] = 2
+        for j in np.flatnonzero(phase[todo] == 3):     # a column of S measured
+            q = todo[j]
+            if schur[q].column(g[j], dl[q], lam[q], l0[q]):
+                phase[q] = 4
+            else:                          # a breakdown: the CG from the base, whose solve is repeated
+                del schur[q]
+                phase[q] = 0
         lam_new = np.where(act, lam[todo] + s.rho * g, np.where(cx == 2, w, np.where(cx == -2, -w, 0.0)))
         grad = U @ R.T + gamma_transpose_b(A, B, np.einsum("kij,bkj->bki", W, X) + ct + lam_new)
         yu = -grad
@@ -344,10 +470,16 @@ def polish(A, B, W, R, c, lo_u, hi_u, lo_x, hi_x, w, z_u, z_x, y_u, y_x, setting
         # a checked pass: an active row keeps its refined multiplier, one that was violated starts
         # at ±w, a new one at 0; the classes unchanged: the next CG step from the solved multipliers
         m = ~probe & ~ok
+        lam_solved = lam[todo].copy()
         iu[todo[m]], ix[todo[m]] = cu[m], nx_[m]
         lam[todo[m]] = np.where(np.abs(nx_[m]) == 1, lam_new[m], 0.0)
         phase[todo[m & changed]] = 0
+        base[todo[m & changed]] = False
         step = m & ~changed & s.cg
+        if ext and step.any():
+            _newton_or_cg(A, B, U, g, b_x, step, todo, act, lam, lam_solved, s, p_, phase, acc, base, u0, l0, dl,
+                          schur, p_dir, tau, rr, pr)
+            step = step & False
         if step.any():
             sel, gs = todo[step], g[step]
             lam_s = lam[sel] - s.rho * gs                      # the solved multipliers (the check added rho g)

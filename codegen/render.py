@@ -18,7 +18,7 @@ import numpy as np
 
 from . import __version__, progress
 from .admm import AdmmData, AdmmSettings, build_admm_data
-from .polish import polish_arrays, polish_settings
+from .polish import POLISH_PASSES, POLISH_SCHUR_PASSES, polish_arrays, polish_settings
 from .budget import IterationCap, iteration_cap
 from .condense import MpcProblem, condense, problem_from_config
 from .robot import ConfigError, RobotConfig
@@ -319,7 +319,7 @@ def render_context(source_name: str, prob: MpcProblem, data: AdmmData, target: T
         # H nx (nx + 1) reals of RAM: the host keeps it, a board (clock_hz) does without it, and
         # its input multipliers then share ws.d, which no pass reads after its forward pass
         pcache=not target.clock_hz, pyu="ws.pyu" if not target.clock_hz else "ws.d",
-        sp=model_pattern(prob, data),
+        sp=model_pattern(prob, data), polish_base_passes=POLISH_PASSES,
     )
 
 
@@ -370,6 +370,10 @@ def build(config: RobotConfig, options: GenerateOptions):
         # its time cap cannot afford (measured, M4F float32: with it, H = 20 left take-off at the cap
         # 3e-2 N off and H = 10 17 sawing steps, up to 80 N; without it none and 5): boards go without
         settings = replace(settings, polish=replace(settings.polish, cg=False))
+    if settings.polish is not None and settings.polish.cg:
+        # the host's float32 measures S on up to POLISH_SCHUR_PASSES active rows (codegen/polish.py):
+        # its probes get passes of their own, after the tuning (which counts iterations, not passes)
+        settings = replace(settings, polish=replace(settings.polish, passes=POLISH_PASSES + POLISH_SCHUR_PASSES))
     if settings.polish is not None and not options.polish_accepts:
         settings = replace(settings, polish=replace(settings.polish, tol_u=-1.0, tol_x=-1.0, tol_y=-1.0,
                                                           tol_xr=-1.0))
