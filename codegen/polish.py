@@ -73,6 +73,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .lq_batch import gamma_transpose_b
+from .polish_multipliers import Schur, _seqsum, forced_response, newton_or_cg
 
 if TYPE_CHECKING:
     from .admm import RiccatiFactor
@@ -228,128 +229,8 @@ def equality_solve(A, B, W, R, c, iu, ix, lam, lo_u, hi_u, lo_x, hi_x, w, rho, t
     return U, X
 
 
-def _two_sum(s, c, t):
-    """s + t = r + e exactly (Knuth's TwoSum, no branch); returns (r, c + e)."""
-    r = s + t
-    bb = r - s
-    return r, c + ((s - (r - bb)) + (t - bb))
-
-
-def forced_response(A, B, U):
-    """X = ΓU (x_0 = 0) by the recursion x+ = A x + B u with every row's sum compensated (TwoSum,
-    the state carried as a high and a low part) and each entry rounded once at the end: as
-    accurate as the products A x, B u (exact where an entry is 1), not a few ulps of X off as the
-    plain recursion.  The C's polish_forced: the same terms in the same order (A's columns, then
-    B's; an exactly zero entry adds an exact zero, which the C skips)."""
-    nb, H, nu = U.shape
-    nx = A.shape[0]
-    hi, lo = np.zeros((nb, nx)), np.zeros((nb, nx))
-    X = np.empty((nb, H, nx))
-    for k in range(H):
-        s, c = np.zeros((nb, nx)), np.zeros((nb, nx))
-        for j in range(nx):
-            s, c = _two_sum(s, c, A[:, j] * hi[:, j, None])
-            c = c + A[:, j] * lo[:, j, None]
-        for j in range(nu):
-            s, c = _two_sum(s, c, B[:, j] * U[:, k, j, None])
-        hi = s + c
-        lo = (s - hi) + c
-        X[:, k] = hi
-    return X
-
-
-def _seqsum(a):
-    """Σ over all but the batch axis, sequentially in row order (the C's loop; numpy's pairwise
-    sum would round differently)."""
-    flat = a.reshape(a.shape[0], -1)
-    return np.cumsum(flat, axis=1)[:, -1] if flat.shape[1] else np.zeros(a.shape[0])
-
-
 def _bmax(a):
     return np.abs(a).reshape(a.shape[0], -1).max(axis=1, initial=0.0)
-
-
-class _Schur:
-    """-S measured on one QP's active rows (the C's pc.sm, pc.g0, pc.ai, pc.col): a probe solve
-    per column at dl = tau e_j, then the Newton steps dl += (-S)^-1 (X - b)."""
-
-    def __init__(self, rows, g0, tau):
-        self.ai, self.g0, self.tau, self.col = rows, g0, tau, 0
-        self.S = np.zeros((rows.size, rows.size))
-        self.L = None
-
-    def column(self, g, dl, lam, l0) -> bool:
-        """Column col from the probe's X - b ``g``; the next probe in dl, lam (one QP's views), or
-        after the last the factor and the Newton step from the base (False: a breakdown, dl = 0)."""
-        gf, dlf, lf, l0f = g.reshape(-1), dl.reshape(-1), lam.reshape(-1), l0.reshape(-1)
-        r = self.ai[self.col]
-        self.S[:, self.col] = (self.g0 - gf[self.ai]) / self.tau
-        dlf[r], lf[r] = 0.0, l0f[r]
-        self.col += 1
-        if self.col < self.ai.size:
-            q = self.ai[self.col]
-            dlf[q], lf[q] = self.tau, l0f[q] + self.tau
-            return True
-        Ss = np.tril(0.5 * (self.S + self.S.T)) + np.tril(0.5 * (self.S + self.S.T), -1).T
-        if not np.isfinite(Ss).all():
-            return False
-        try:
-            self.L = np.linalg.cholesky(Ss)
-        except np.linalg.LinAlgError:
-            return False
-        self.newton(self.g0, dl, lam, l0)
-        return True
-
-    def newton(self, gv, dl, lam, l0) -> None:
-        """dl += (-S)^-1 gv on the active rows, lam = l0 + dl."""
-        v = np.linalg.solve(self.L.T, np.linalg.solve(self.L, gv))
-        dlf, lf, l0f = dl.reshape(-1), lam.reshape(-1), l0.reshape(-1)
-        dlf[self.ai] += v
-        lf[self.ai] = l0f[self.ai] + dlf[self.ai]
-
-
-def _newton_or_cg(A, B, U, g, b_x, step, todo, act, lam, lam_solved, s, p_, phase, acc, base, u0, l0, dl, schur,
-                  p_dir, tau, rr, pr) -> None:
-    """The multipliers after a failed pass with unchanged classes, with the passes to measure S (the
-    C's polish_cg_step): the first such pass is the base (U -> u0, its multipliers l0, X recomputed
-    by forced_response); S measured where at most passes - POLISH_PASSES rows are active and their
-    probes and a Newton iterate fit in the passes left, then Newton steps; else CG steps on dl."""
-    left = s.passes - p_ - 1
-    smax = min(g.shape[1] * g.shape[2], s.passes - POLISH_PASSES)
-    for j in np.flatnonzero(step):
-        q = todo[j]
-        gq, aq = g[j], act[j]
-        if not base[q]:
-            u0[q], l0[q], dl[q], base[q] = U[j], lam_solved[j], 0.0, True
-            if not acc[q]:              # its residual as the later ones are measured
-                gq = np.where(aq, forced_response(A, B, U[j][None])[0] - b_x[j], 0.0)
-            acc[q] = True
-            rows = np.flatnonzero(aq.reshape(-1))
-            if 0 < rows.size <= smax and rows.size < left:
-                t_ = max(1.0, float(np.abs(l0[q].reshape(-1)[rows]).max()))
-                schur[q] = _Schur(rows, gq.reshape(-1)[rows].copy(), t_)
-                dl[q].reshape(-1)[rows[0]] = t_
-                lam[q] = np.where(aq, l0[q] + dl[q], lam[q])
-                phase[q] = 3
-                continue
-        if phase[q] >= 3:               # a Newton iterate failed: refine
-            schur[q].newton(gq.reshape(-1)[schur[q].ai], dl[q], lam[q], l0[q])
-            phase[q] = 4
-            continue
-        gg = float(_seqsum((gq * gq)[None])[0])
-        cont = phase[q] != 0 and rr[q] > 0.0 and gg <= rr[q]
-        beta = gg / rr[q] if cont else 0.0
-        p_new = gq + beta * p_dir[q]
-        pmax = float(np.abs(p_new).max())
-        lam[q] = np.where(aq, l0[q] + dl[q], lam[q])              # the multipliers this pass solved with
-        p_dir[q], rr[q], pr[q] = p_new, gg, float(_seqsum((p_new * gq)[None])[0])
-        if not pmax > 0.0:              # g = 0: the failure is not the multipliers'
-            phase[q] = 0
-            continue
-        tau[q] = max(1.0, float(np.abs(np.where(aq, lam[q], 0.0)).max())) / pmax
-        dl[q] = np.where(aq, dl[q] + tau[q] * p_new, dl[q])
-        lam[q] = np.where(aq, l0[q] + dl[q], lam[q])
-        phase[q] = 1
 
 
 def polish(A, B, W, R, c, lo_u, hi_u, lo_x, hi_x, w, z_u, z_x, y_u, y_x, settings: PolishSettings,
@@ -379,7 +260,7 @@ def polish(A, B, W, R, c, lo_u, hi_u, lo_x, hi_x, w, z_u, z_x, y_u, y_x, setting
     # unchanged classes is the base (u0 solved at l0), the later solves corrections dU(dl)
     ext = s.cg and s.passes > POLISH_PASSES
     base, u0, l0, dl = np.zeros(nb, dtype=bool), np.zeros(z_u.shape), np.zeros(z_x.shape), np.zeros(z_x.shape)
-    schur: dict[int, _Schur] = {}
+    schur: dict[int, Schur] = {}
     todo = np.flatnonzero(allow > 0)
     for p_ in range(s.passes):
         todo = todo[allow[todo] > p_]
@@ -416,11 +297,9 @@ def polish(A, B, W, R, c, lo_u, hi_u, lo_x, hi_x, w, z_u, z_x, y_u, y_x, setting
             phase[sel] = 2
         for j in np.flatnonzero(phase[todo] == 3):     # a column of S measured
             q = todo[j]
-            if schur[q].column(g[j], dl[q], lam[q], l0[q]):
-                phase[q] = 4
-            else:                          # a breakdown: the CG from the base, whose solve is repeated
+            phase[q] = schur[q].column(g[j], dl[q], lam[q], l0[q])
+            if phase[q] == 0:              # a breakdown: the CG from the base, whose solve is repeated
                 del schur[q]
-                phase[q] = 0
         lam_new = np.where(act, lam[todo] + s.rho * g, np.where(cx == 2, w, np.where(cx == -2, -w, 0.0)))
         grad = U @ R.T + gamma_transpose_b(A, B, np.einsum("kij,bkj->bki", W, X) + ct + lam_new)
         yu = -grad
@@ -477,8 +356,8 @@ def polish(A, B, W, R, c, lo_u, hi_u, lo_x, hi_x, w, z_u, z_x, y_u, y_x, setting
         base[todo[m & changed]] = False
         step = m & ~changed & s.cg
         if ext and step.any():
-            _newton_or_cg(A, B, U, g, b_x, step, todo, act, lam, lam_solved, s, p_, phase, acc, base, u0, l0, dl,
-                          schur, p_dir, tau, rr, pr)
+            newton_or_cg(A, B, U, g, b_x, step, todo, act, lam, lam_solved, s, p_, min(g.shape[1] * g.shape[2], s.passes - POLISH_PASSES),
+                         phase, acc, base, u0, l0, dl, schur, p_dir, tau, rr, pr)
             step = step & False
         if step.any():
             sel, gs = todo[step], g[step]
