@@ -210,11 +210,12 @@ def _rows(values: np.ndarray, row: int | None, double: bool) -> list[str]:
 
 
 def memory_estimate(prob: MpcProblem, double: bool, levels: int = 5, offset=None, polish: bool = False,
-                    cache: bool = True) -> dict[str, int]:
+                    cache: bool = True, cg: bool = False) -> dict[str, int]:
     """Flash and RAM the solver will need (data + code estimate; workspace + stack); ``offset``:
     with <prefix>_step (its arrays, workspace and estimator state, templates/mpc_step.c.j2);
     ``polish``: with the polish (its free tail's data and its workspace, templates/mpc_polish.c.j2;
-    ``cache``: with its restart cache, the host's)."""
+    ``cache``: with its restart cache, the host's; ``cg``: with the host float32's multiplier
+    corrections and measured S, mpc_polish.c.j2 pd and mpc_polish_check.c.j2 pc)."""
     size = 8 if double else 4
     nx, nu, H = prob.nx, prob.nu, prob.horizon
     L = levels
@@ -231,6 +232,9 @@ def memory_estimate(prob: MpcProblem, double: bool, levels: int = 5, offset=None
             work += nxh * nx + 2 * nxh + n + (n + nxh + size - 1) // size
         if not double:                      # float32's multipliers' CG (mpc_polish_check.c.j2 pc): p, X's parts
             work += nxh + 3 * nx + 6
+        if cg:                              # u0, l0, dl, on; -S, g0, sv, ai, m, col
+            smax = min(nxh, POLISH_SCHUR_PASSES)
+            work += n + 2 * nxh + 1 + smax * smax + 3 * smax + 2
     if offset is not None:
         nd, nz = offset.nd, nx + offset.nd
         nh = len(offset.delays)             # one observer per delay of the band
@@ -422,7 +426,8 @@ def write_solver(out_dir: str | Path, data: AdmmData, target: Target, double: bo
         "nx": prob.nx, "nu": prob.nu, "horizon": prob.horizon, "ts": prob.ts,
         "settings": asdict(data.settings), "rho_note": list(note), "max_iter_note": list(cap_note),
         "memory_estimate": memory_estimate(prob, double, data.settings.rho_levels, offset,
-                                           polish=data.settings.polish is not None, cache=not target.clock_hz),
+                                           polish=data.settings.polish is not None, cache=not target.clock_hz,
+                                           cg=data.settings.polish is not None and data.settings.polish.cg),
         "data_sha256": hashlib.sha256(rendered[data_name].encode()).hexdigest(),
     }
     if offset is not None:       # <prefix>_step exists (absent key: the plain solver, as before)

@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 
 from codegen.condense import condense
-from codegen.polish import forced_response, polish
+from dataclasses import replace
+
+from codegen.polish import POLISH_PASSES, POLISH_SCHUR_PASSES, forced_response, polish
 from codegen.render import GenerateOptions, build, generate
 from codegen.robot import load_robot
 from codegen.tune import sample_instances
@@ -55,8 +57,12 @@ def test_cg_refines_multipliers_the_al_step_leaves(heavy10):
     the float64 twin: five roll-rate rows active at stages 5-9, whose Schur complement has an
     eigenvalue near 1e-6.  From the right classes and multipliers 10 % off, the augmented-Lagrangian
     step alone does not pass the check in 16 passes (measured before the CG: the answer 5e-3 N off);
-    with the CG the check passes within the shipped POLISH_PASSES, and the answer is the hard QP's
-    optimum within the float32 bar's half (5e-3 N)."""
+    the CG within POLISH_PASSES passes it, the answer within the float32 bar's half (5e-3 N).  With
+    the host's passes (S measured, Newton steps: X(λ) is affine, so in float64 the measured S is
+    exact and one Newton step from the base lands on the optimum): the base, five probes and the
+    Newton iterate, 7 passes, the answer OSQP's to 1e-8 N.  A wrong column of S (sign, scale, the
+    symmetrisation) or a correction solve that is not the homogeneous problem's would need more
+    Newton steps or miss the optimum."""
     prob, data, *_ = build(heavy10, GenerateOptions(float_type="float"))
     s = data.settings.polish
     qp = condense(prob)
@@ -68,11 +74,15 @@ def test_cg_refines_multipliers_the_al_step_leaves(heavy10):
     z = np.clip(qp.C @ U_ref, lo, hi)
     W, c, lo_u, hi_u, lo_x, hi_x = _pieces(data, inst)
     b1 = lambda a: a[None]   # noqa: E731 -- a batch of one
-    r = polish(prob.A, prob.B, W, data.input2, b1(c), b1(lo_u), b1(hi_u), b1(lo_x), b1(hi_x),
-               data.settings.soft_weight, b1(z[:n].reshape(H, nu)), b1(z[n:].reshape(H, nx)),
-               b1(y[:n].reshape(H, nu)), b1(1.1 * y[n:].reshape(H, nx)), s, float(np.abs(q).max()), tail=data.exact)
-    assert r.ok[0]
-    assert np.abs(r.U[0].ravel() - U_ref).max() <= 5e-3
+    assert s.cg and s.passes == POLISH_PASSES + POLISH_SCHUR_PASSES
+    for settings, passes, tol in ((replace(s, passes=POLISH_PASSES), None, 5e-3), (s, 7, 1e-8)):
+        r = polish(prob.A, prob.B, W, data.input2, b1(c), b1(lo_u), b1(hi_u), b1(lo_x), b1(hi_x),
+                   data.settings.soft_weight, b1(z[:n].reshape(H, nu)), b1(z[n:].reshape(H, nx)),
+                   b1(y[:n].reshape(H, nu)), b1(1.1 * y[n:].reshape(H, nx)), settings, float(np.abs(q).max()),
+                   tail=data.exact)
+        assert r.ok[0]
+        assert passes is None or r.passes[0] == passes
+        assert np.abs(r.U[0].ravel() - U_ref).max() <= tol
 
 
 def test_float32_solves_what_used_to_cap(heavy10, tmp_path):
@@ -91,6 +101,28 @@ def test_float32_solves_what_used_to_cap(heavy10, tmp_path):
         assert info.status_name == "solved", (seed, index, info.iterations)
         U = c.input_sequence().ravel() - np.tile(prob.u_trim, prob.horizon)
         assert np.abs(U - exact[0]).max() <= 5e-3
+
+
+@pytest.mark.parametrize("horizon, cases", [(10, ((0, 1), (33, 113))), (20, ((33, 113), (33, 175)))])
+def test_float32_solves_the_last_capped_samples(horizon, cases, tmp_path):
+    """The generated float32 C on heavy_saw: the last check samples that ran to the cap with the CG
+    (issue 10: H = 10 seed 0 #1 and seed 33 #113, H = 20 seed 33 #113 and #175; 5 to 7 active
+    state rows, S's eigenvalues 7.9e-4 and 5e-7..5e-6, the CG stalling at a mismatch of 1e-5 on
+    float32's noise) are `solved`, each the hard QP's optimum within the float32 bar's half
+    (5e-3 N; measured 2e-4 N).  Would catch the CG's stall coming back (a correction solve that
+    is not affine in dl, S measured wrong, the passes for the probes gone)."""
+    g = generate(load_robot(HEAVY).replace("mpc", horizon=horizon), tmp_path / "mpc", GenerateOptions(float_type="float"))
+    c = CompiledSolver(g.out_dir)
+    prob = g.data.prob
+    qp = condense(prob)
+    for seed, index in cases:
+        inst = sample_instances(prob, index + 1, seed)[index]
+        c.reset()
+        _, info = c.solve(inst.x0 + prob.x_trim, inst.ref + prob.x_trim)
+        exact = _osqp_exact(qp, *qp.vectors(inst.x0, inst.ref))
+        assert info.status_name == "solved", (seed, index, info.iterations)
+        U = c.input_sequence().ravel() - np.tile(prob.u_trim, prob.horizon)
+        assert np.abs(U - exact[0]).max() <= 5e-3, (seed, index)
 
 
 def test_float32_fixed_input_sign_not_at_the_state_rows_scale(generated_float, solver_float):
