@@ -269,13 +269,17 @@ def polish(A, B, W, R, c, lo_u, hi_u, lo_x, hi_x, w, z_u, z_x, y_u, y_x, setting
         out.passes[todo] += 1   # a probe solve is priced as a pass too (the C counts it so)
         ct, cu, cx = c[todo], iu[todo], ix[todo]
         lo_ut, hi_ut, lo_xt, hi_xt = lo_u[todo], hi_u[todo], lo_x[todo], hi_x[todo]
-        U, X = equality_solve(A, B, W, R, ct, cu, cx, lam[todo], lo_ut, hi_ut, lo_xt, hi_xt, w, s.rho, tail)
         bt = base[todo]
+        U, X = np.empty(z_u[todo].shape), np.empty(z_x[todo].shape)
+        if not bt.all():
+            f = ~bt
+            U[f], X[f] = equality_solve(A, B, W, R, ct[f], cu[f], cx[f], lam[todo[f]], lo_ut[f], hi_ut[f], lo_xt[f],
+                                        hi_xt[f], w, s.rho, tail)
         if bt.any():                       # corrections: the linear term dl alone, U = u0 + dU
             z = np.zeros_like
-            dU, _ = equality_solve(A, B, W, R, z(ct[bt]), cu[bt], cx[bt], dl[todo[bt]], z(lo_ut[bt]), z(hi_ut[bt]),
-                                   z(lo_xt[bt]), z(hi_xt[bt]), 0.0, s.rho, tail)
-            U[bt] = u0[todo[bt]] + dU
+            dU, X[bt] = equality_solve(A, B, W, R, z(ct[bt]), cu[bt], cx[bt], dl[todo[bt]], z(lo_ut[bt]), z(hi_ut[bt]),
+                                       z(lo_xt[bt]), z(hi_xt[bt]), 0.0, s.rho, tail)
+            U[bt] = u0[todo[bt]] + dU      # X: forced_response below (a base is in the CG's passes)
         if acc[todo].any():
             X = np.where(acc[todo][:, None, None], forced_response(A, B, U), X)
         act = np.abs(cx) == 1
@@ -356,10 +360,10 @@ def polish(A, B, W, R, c, lo_u, hi_u, lo_x, hi_x, w, z_u, z_x, y_u, y_x, setting
         base[todo[m & changed]] = False
         step = m & ~changed & s.cg
         if ext and step.any():
-            newton_or_cg(A, B, U, g, b_x, step, todo, act, lam, lam_solved, s, p_, min(g.shape[1] * g.shape[2], s.passes - POLISH_PASSES),
-                         phase, acc, base, u0, l0, dl, schur, p_dir, tau, rr, pr)
-            step = step & False
-        if step.any():
+            smax = min(g.shape[1] * g.shape[2], s.passes - POLISH_PASSES)
+            newton_or_cg(A, B, U, g, b_x, step, todo, act, lam, lam_solved, s, p_, smax, phase, acc, base, u0, l0, dl,
+                         schur, p_dir, tau, rr, pr)
+        elif step.any():
             sel, gs = todo[step], g[step]
             lam_s = lam[sel] - s.rho * gs                      # the solved multipliers (the check added rho g)
             gg = _seqsum(gs * gs)

@@ -106,12 +106,13 @@ def test_float32_solves_what_used_to_cap(heavy10, tmp_path):
 @pytest.mark.parametrize("horizon, cases", [(10, ((0, 1), (33, 113))), (20, ((33, 113), (33, 175)))])
 def test_float32_solves_the_last_capped_samples(horizon, cases, tmp_path):
     """The generated float32 C on heavy_saw: the last check samples that ran to the cap with the CG
-    (issue 10: H = 10 seed 0 #1 and seed 33 #113, H = 20 seed 33 #113 and #175; 5 to 7 active
-    state rows, S's eigenvalues 7.9e-4 and 5e-7..5e-6, the CG stalling at a mismatch of 1e-5 on
-    float32's noise) are `solved`, each the hard QP's optimum within the float32 bar's half
+    (issue 10: H = 10 seed 0 #1 and seed 33 #113, H = 20 seed 33 #113 and #175; on H = 10 #1 five
+    active rate rows, S's eigenvalues 7.9e-4 and 5e-7..5e-6, the CG stalling at a mismatch of 1e-5
+    on float32's noise) are `solved`, each the hard QP's optimum within the float32 bar's half
     (5e-3 N; measured 2e-4 N).  Would catch the CG's stall coming back (a correction solve that
     is not affine in dl, S measured wrong, the passes for the probes gone)."""
-    g = generate(load_robot(HEAVY).replace("mpc", horizon=horizon), tmp_path / "mpc", GenerateOptions(float_type="float"))
+    config = load_robot(HEAVY).replace("mpc", horizon=horizon)
+    g = generate(config, tmp_path / "mpc", GenerateOptions(float_type="float"))
     c = CompiledSolver(g.out_dir)
     prob = g.data.prob
     qp = condense(prob)
