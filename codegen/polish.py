@@ -40,6 +40,21 @@ passes the classes stay (a CG iterate's multiplier signs are transient).  The fi
 attempt is unchanged.  Only where ρ_p is small (``PolishSettings.cg``: float32); double's ρ_p
 makes the AL step converge in a pass or two.
 
+The host's float32 goes further (``passes`` above POLISH_PASSES, render.py): its CG stalled at a
+mismatch of 1e-5..3e-5 on heavy_saw samples that then ran to the cap.  Two causes, measured there:
+(1) λ summed into the linear terms whose entries reach 1e6 (the stage weights times the deviations;
+0.06 a float32 ulp) and the Riccati recursion's rounding made X(λ) off by 1-7 ulps in a way that
+varies with λ (the U solved off by 150 ulps): the first failed pass with unchanged classes is the
+base (U → u0 at the multipliers l0) and later solves are corrections, the LQ problem with the linear
+term dl alone (c, bounds, ±w and ρ_p b all 0), U = u0 + dU: u0's error is then a constant the
+multipliers absorb (the U error constant across the passes of an attempt, 8e-5 N); (2) S's
+eigenvalues (7.9e-4 and 5e-7..5e-6 there: ρ_p bounds the large ones at 1/ρ_p) make the CG's steps
+(≈ 1 / the small ones) amplify the remaining ulp-sized noise of X − b along the large ones by their
+ratio (a simulation of this CG on that S: noise of 1e-8 already stalls it).  With at most
+passes − POLISH_PASSES active rows, S is measured instead, one probe solve a column (dl = τ e_j),
+symmetrised and LDL'-factorised, and the multipliers take Newton steps dl += (−S)^-1 (X − b), which
+leave X − b at about the noise (the CG stays for more rows, on dl).
+
 The recursion is the standard (not Joseph) form over each stage's free inputs.  Where every stage
 from some k on has every input free and no active state row (the free tail), the problem there is
 the unconstrained one, whose factor is the generator's data: those stages take its gains, and
@@ -58,6 +73,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .lq_batch import gamma_transpose_b
+from .polish_multipliers import Schur, _seqsum, forced_response, newton_or_cg
 
 if TYPE_CHECKING:
     from .admm import RiccatiFactor
@@ -78,6 +94,10 @@ class PolishSettings:
 
 
 POLISH_PASSES = 8           # checked exact solves per attempt (AL refinements and class corrections)
+# the host's float32 (the multipliers' CG): passes beyond POLISH_PASSES, and the most active state
+# rows whose S it measures (one probe solve a row, then Newton steps; module docstring).  Measured,
+# check --samples 200 at 0.5 x the bounds: at most 7 active rows at H = 20; at the full bounds up to 20
+POLISH_SCHUR_PASSES = 24
 # ρ_p of the active state rows over the largest stage-weight entry, per float type (double: True).
 # An active row's multiplier estimate λ + ρ_p (x − b) carries ρ_p times the rounding of x: in
 # float32 (x to ~6e-8 of its size) a ρ_p far above the weights makes that noise the stationarity
@@ -209,43 +229,6 @@ def equality_solve(A, B, W, R, c, iu, ix, lam, lo_u, hi_u, lo_x, hi_x, w, rho, t
     return U, X
 
 
-def _two_sum(s, c, t):
-    """s + t = r + e exactly (Knuth's TwoSum, no branch); returns (r, c + e)."""
-    r = s + t
-    bb = r - s
-    return r, c + ((s - (r - bb)) + (t - bb))
-
-
-def forced_response(A, B, U):
-    """X = ΓU (x_0 = 0) by the recursion x+ = A x + B u with every row's sum compensated (TwoSum,
-    the state carried as a high and a low part) and each entry rounded once at the end: as
-    accurate as the products A x, B u (exact where an entry is 1), not a few ulps of X off as the
-    plain recursion.  The C's polish_forced: the same terms in the same order (A's columns, then
-    B's; an exactly zero entry adds an exact zero, which the C skips)."""
-    nb, H, nu = U.shape
-    nx = A.shape[0]
-    hi, lo = np.zeros((nb, nx)), np.zeros((nb, nx))
-    X = np.empty((nb, H, nx))
-    for k in range(H):
-        s, c = np.zeros((nb, nx)), np.zeros((nb, nx))
-        for j in range(nx):
-            s, c = _two_sum(s, c, A[:, j] * hi[:, j, None])
-            c = c + A[:, j] * lo[:, j, None]
-        for j in range(nu):
-            s, c = _two_sum(s, c, B[:, j] * U[:, k, j, None])
-        hi = s + c
-        lo = (s - hi) + c
-        X[:, k] = hi
-    return X
-
-
-def _seqsum(a):
-    """Σ over all but the batch axis, sequentially in row order (the C's loop; numpy's pairwise
-    sum would round differently)."""
-    flat = a.reshape(a.shape[0], -1)
-    return np.cumsum(flat, axis=1)[:, -1] if flat.shape[1] else np.zeros(a.shape[0])
-
-
 def _bmax(a):
     return np.abs(a).reshape(a.shape[0], -1).max(axis=1, initial=0.0)
 
@@ -273,6 +256,11 @@ def polish(A, B, W, R, c, lo_u, hi_u, lo_x, hi_x, w, z_u, z_x, y_u, y_x, setting
     # attempt's first failed pass with unchanged classes on
     phase, acc = np.zeros(nb, dtype=np.int8), np.zeros(nb, dtype=bool)
     p_dir, tau, rr, pr = np.zeros(z_x.shape), np.ones(nb), np.zeros(nb), np.zeros(nb)
+    # with the passes to measure S (the host's float32, POLISH_SCHUR_PASSES): a failed pass with
+    # unchanged classes is the base (u0 solved at l0), the later solves corrections dU(dl)
+    ext = s.cg and s.passes > POLISH_PASSES
+    base, u0, l0, dl = np.zeros(nb, dtype=bool), np.zeros(z_u.shape), np.zeros(z_x.shape), np.zeros(z_x.shape)
+    schur: dict[int, Schur] = {}
     todo = np.flatnonzero(allow > 0)
     for p_ in range(s.passes):
         todo = todo[allow[todo] > p_]
@@ -281,20 +269,41 @@ def polish(A, B, W, R, c, lo_u, hi_u, lo_x, hi_x, w, z_u, z_x, y_u, y_x, setting
         out.passes[todo] += 1   # a probe solve is priced as a pass too (the C counts it so)
         ct, cu, cx = c[todo], iu[todo], ix[todo]
         lo_ut, hi_ut, lo_xt, hi_xt = lo_u[todo], hi_u[todo], lo_x[todo], hi_x[todo]
-        U, X = equality_solve(A, B, W, R, ct, cu, cx, lam[todo], lo_ut, hi_ut, lo_xt, hi_xt, w, s.rho, tail)
+        bt = base[todo]
+        U, X = np.empty(z_u[todo].shape), np.empty(z_x[todo].shape)
+        if not bt.all():
+            f = ~bt
+            U[f], X[f] = equality_solve(A, B, W, R, ct[f], cu[f], cx[f], lam[todo[f]], lo_ut[f], hi_ut[f], lo_xt[f],
+                                        hi_xt[f], w, s.rho, tail)
+        if bt.any():                       # corrections: the linear term dl alone, U = u0 + dU
+            z = np.zeros_like
+            dU, X[bt] = equality_solve(A, B, W, R, z(ct[bt]), cu[bt], cx[bt], dl[todo[bt]], z(lo_ut[bt]), z(hi_ut[bt]),
+                                       z(lo_xt[bt]), z(hi_xt[bt]), 0.0, s.rho, tail)
+            U[bt] = u0[todo[bt]] + dU      # X: forced_response below (a base is in the CG's passes)
         if acc[todo].any():
             X = np.where(acc[todo][:, None, None], forced_response(A, B, U), X)
         act = np.abs(cx) == 1
         b_x = np.where(cx > 0, hi_xt, lo_xt)
         g = np.where(act, X - b_x, 0.0)
-        probe = phase[todo] == 1
-        if probe.any():                    # S p = (r - g) / tau: the exact step along p, no check
-            sel = todo[probe]
-            pq = (pr[sel] - _seqsum(p_dir[sel] * g[probe])) / tau[sel]
+        probe = (phase[todo] == 1) | (phase[todo] == 3)
+        cgp = phase[todo] == 1
+        if cgp.any():                      # S p = (r - g) / tau: the exact step along p, no check
+            sel = todo[cgp]
+            pq = (pr[sel] - _seqsum(p_dir[sel] * g[cgp])) / tau[sel]
             with np.errstate(divide="ignore", invalid="ignore"):
                 alpha = np.where(pq > 0.0, rr[sel] / pq, 0.0)
-            lam[sel] = np.where(act[probe], lam[sel] + (alpha - tau[sel])[:, None, None] * p_dir[sel], lam[sel])
+            step_ = (alpha - tau[sel])[:, None, None] * p_dir[sel]
+            if ext:
+                dl[sel] = np.where(act[cgp], dl[sel] + step_, dl[sel])
+                lam[sel] = np.where(act[cgp], l0[sel] + dl[sel], lam[sel])
+            else:
+                lam[sel] = np.where(act[cgp], lam[sel] + step_, lam[sel])
             phase[sel] = 2
+        for j in np.flatnonzero(phase[todo] == 3):     # a column of S measured
+            q = todo[j]
+            phase[q] = schur[q].column(g[j], dl[q], lam[q], l0[q])
+            if phase[q] == 0:              # a breakdown: the CG from the base, whose solve is repeated
+                del schur[q]
         lam_new = np.where(act, lam[todo] + s.rho * g, np.where(cx == 2, w, np.where(cx == -2, -w, 0.0)))
         grad = U @ R.T + gamma_transpose_b(A, B, np.einsum("kij,bkj->bki", W, X) + ct + lam_new)
         yu = -grad
@@ -344,11 +353,17 @@ def polish(A, B, W, R, c, lo_u, hi_u, lo_x, hi_x, w, z_u, z_x, y_u, y_x, setting
         # a checked pass: an active row keeps its refined multiplier, one that was violated starts
         # at ±w, a new one at 0; the classes unchanged: the next CG step from the solved multipliers
         m = ~probe & ~ok
+        lam_solved = lam[todo].copy()
         iu[todo[m]], ix[todo[m]] = cu[m], nx_[m]
         lam[todo[m]] = np.where(np.abs(nx_[m]) == 1, lam_new[m], 0.0)
         phase[todo[m & changed]] = 0
+        base[todo[m & changed]] = False
         step = m & ~changed & s.cg
-        if step.any():
+        if ext and step.any():
+            smax = min(g.shape[1] * g.shape[2], s.passes - POLISH_PASSES)
+            newton_or_cg(A, B, U, g, b_x, step, todo, act, lam, lam_solved, s, p_, smax, phase, acc, base, u0, l0, dl,
+                         schur, p_dir, tau, rr, pr)
+        elif step.any():
             sel, gs = todo[step], g[step]
             lam_s = lam[sel] - s.rho * gs                      # the solved multipliers (the check added rho g)
             gg = _seqsum(gs * gs)

@@ -18,7 +18,7 @@ import numpy as np
 
 from . import __version__, progress
 from .admm import AdmmData, AdmmSettings, build_admm_data
-from .polish import polish_arrays, polish_settings
+from .polish import POLISH_PASSES, POLISH_SCHUR_PASSES, polish_arrays, polish_settings
 from .budget import IterationCap, iteration_cap
 from .condense import MpcProblem, condense, problem_from_config
 from .robot import ConfigError, RobotConfig
@@ -210,11 +210,12 @@ def _rows(values: np.ndarray, row: int | None, double: bool) -> list[str]:
 
 
 def memory_estimate(prob: MpcProblem, double: bool, levels: int = 5, offset=None, polish: bool = False,
-                    cache: bool = True) -> dict[str, int]:
+                    cache: bool = True, cg: bool = False) -> dict[str, int]:
     """Flash and RAM the solver will need (data + code estimate; workspace + stack); ``offset``:
     with <prefix>_step (its arrays, workspace and estimator state, templates/mpc_step.c.j2);
     ``polish``: with the polish (its free tail's data and its workspace, templates/mpc_polish.c.j2;
-    ``cache``: with its restart cache, the host's)."""
+    ``cache``: with its restart cache, the host's; ``cg``: with the host float32's multiplier
+    corrections and measured S, mpc_polish.c.j2 pd and mpc_polish_check.c.j2 pc)."""
     size = 8 if double else 4
     nx, nu, H = prob.nx, prob.nu, prob.horizon
     L = levels
@@ -231,6 +232,9 @@ def memory_estimate(prob: MpcProblem, double: bool, levels: int = 5, offset=None
             work += nxh * nx + 2 * nxh + n + (n + nxh + size - 1) // size
         if not double:                      # float32's multipliers' CG (mpc_polish_check.c.j2 pc): p, X's parts
             work += nxh + 3 * nx + 6
+        if cg:                              # u0, l0, dl, on; -S, g0, sv, ai, m, col
+            smax = min(nxh, POLISH_SCHUR_PASSES)
+            work += n + 2 * nxh + 1 + smax * smax + 3 * smax + 2
     if offset is not None:
         nd, nz = offset.nd, nx + offset.nd
         nh = len(offset.delays)             # one observer per delay of the band
@@ -319,7 +323,7 @@ def render_context(source_name: str, prob: MpcProblem, data: AdmmData, target: T
         # H nx (nx + 1) reals of RAM: the host keeps it, a board (clock_hz) does without it, and
         # its input multipliers then share ws.d, which no pass reads after its forward pass
         pcache=not target.clock_hz, pyu="ws.pyu" if not target.clock_hz else "ws.d",
-        sp=model_pattern(prob, data),
+        sp=model_pattern(prob, data), polish_base_passes=POLISH_PASSES,
     )
 
 
@@ -370,6 +374,10 @@ def build(config: RobotConfig, options: GenerateOptions):
         # its time cap cannot afford (measured, M4F float32: with it, H = 20 left take-off at the cap
         # 3e-2 N off and H = 10 17 sawing steps, up to 80 N; without it none and 5): boards go without
         settings = replace(settings, polish=replace(settings.polish, cg=False))
+    if settings.polish is not None and settings.polish.cg:
+        # the host's float32 measures S on up to POLISH_SCHUR_PASSES active rows (codegen/polish.py):
+        # its probes get passes of their own, after the tuning (which counts iterations, not passes)
+        settings = replace(settings, polish=replace(settings.polish, passes=POLISH_PASSES + POLISH_SCHUR_PASSES))
     if settings.polish is not None and not options.polish_accepts:
         settings = replace(settings, polish=replace(settings.polish, tol_u=-1.0, tol_x=-1.0, tol_y=-1.0,
                                                           tol_xr=-1.0))
@@ -418,7 +426,8 @@ def write_solver(out_dir: str | Path, data: AdmmData, target: Target, double: bo
         "nx": prob.nx, "nu": prob.nu, "horizon": prob.horizon, "ts": prob.ts,
         "settings": asdict(data.settings), "rho_note": list(note), "max_iter_note": list(cap_note),
         "memory_estimate": memory_estimate(prob, double, data.settings.rho_levels, offset,
-                                           polish=data.settings.polish is not None, cache=not target.clock_hz),
+                                           polish=data.settings.polish is not None, cache=not target.clock_hz,
+                                           cg=data.settings.polish is not None and data.settings.polish.cg),
         "data_sha256": hashlib.sha256(rendered[data_name].encode()).hexdigest(),
     }
     if offset is not None:       # <prefix>_step exists (absent key: the plain solver, as before)
