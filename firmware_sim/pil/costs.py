@@ -16,7 +16,7 @@ f and p by one least-squares fit over every iterating solve, in relative error. 
 pass, is what a pass costs in the cap builds, where every pass re-solves and checks in full: the
 flown solves' mean pass is cheaper (the free tail takes the exact factor, fixed inputs shrink the
 solve), and pricing at the mean let a solve at the cap overrun (measured, M4F float32: a full pass
-is 1.2x the mean at H = 10, 1.4x at 20, 1.7x at 30; the cap build at H = 30 took 1.93 M instructions
+is 1.2x the mean at H = 10, 1.7x at 20, 1.9x at 30; the cap build at H = 30 took 1.93 M instructions
 against a 1.68 M budget).  The margin the generator adds is the largest factor by which a measured
 solve of at least MARGIN_WORK iterations' worth exceeds the model (one-sided: overestimating a
 cheap solve costs nothing); most of it is the stopping test's dual part (two adjoint passes), formed
