@@ -192,15 +192,13 @@ def solve_batch(data, T: Tables, base, c, lo_u, hi_u, lo_x, hi_x, x, y_u, y_x, l
     def try_polish(sel, limit, warm=False):
         """Polish the samples ``sel`` (indices) within ``limit``; the successful ones stop.
         ``warm``: from the shifted warm start, before any iteration."""
+        lim = np.broadcast_to(limit, work.shape)       # per sample: ``limit`` is a scalar or (b,)
         if kappa:
-            lim = limit[sel] if np.ndim(limit) else limit
-            ok = work[sel] + kappa <= lim                 # an attempt needs at least one pass
-            sel = sel[ok]
-            lim = lim[ok] if np.ndim(lim) else lim
+            sel = sel[work[sel] + kappa <= lim[sel]]      # an attempt needs at least one pass
             if sel.size == 0:
                 return
         attempts[sel] += 1
-        allow = (lim - work[sel]) // kappa if kappa else None
+        allow = (lim[sel] - work[sel]) // kappa if kappa else None
         r = polish(A, B, W, data.input2, c[sel], lo_u[sel], hi_u[sel], lo_x[sel], hi_x[sel], s.soft_weight,
                    z_u[sel], z_x[sel], y_u[sel], y_x[sel], s.polish, q_norm[sel], warm=warm, tail=tail, allow=allow)
         passes[sel] += r.passes

@@ -89,29 +89,12 @@ def test_float32_solves_what_used_to_cap(heavy10, tmp_path):
     """The generated float32 C on heavy_saw H = 10: samples that ran to the 2000-iteration cap
     before the CG (seed 0 #114, seed 33 #22: the polish never passed its check) are `solved`,
     each the hard QP's optimum within 5e-3 N."""
-    g = generate(heavy10, tmp_path / "mpc", GenerateOptions(float_type="float"))
-    c = CompiledSolver(g.out_dir)
-    prob = g.data.prob
-    qp = condense(prob)
-    for seed, index in ((0, 114), (33, 22)):
-        inst = sample_instances(prob, index + 1, seed)[index]
-        c.reset()
-        _, info = c.solve(inst.x0 + prob.x_trim, inst.ref + prob.x_trim)
-        exact = _osqp_exact(qp, *qp.vectors(inst.x0, inst.ref))
-        assert info.status_name == "solved", (seed, index, info.iterations)
-        U = c.input_sequence().ravel() - np.tile(prob.u_trim, prob.horizon)
-        assert np.abs(U - exact[0]).max() <= 5e-3
+    _assert_float32_solves_exactly(heavy10, tmp_path, ((0, 114), (33, 22)))
 
 
-@pytest.mark.parametrize("horizon, cases", [(10, ((0, 1), (33, 113))), (20, ((33, 113), (33, 175)))])
-def test_float32_solves_the_last_capped_samples(horizon, cases, tmp_path):
-    """The generated float32 C on heavy_saw: the last check samples that ran to the cap with the CG
-    (issue 10: H = 10 seed 0 #1 and seed 33 #113, H = 20 seed 33 #113 and #175; on H = 10 #1 five
-    active rate rows, S's eigenvalues 7.9e-4 and 5e-7..5e-6, the CG stalling at a mismatch of 1e-5
-    on float32's noise) are `solved`, each the hard QP's optimum within the float32 bar's half
-    (5e-3 N; measured 2e-4 N).  Would catch the CG's stall coming back (a correction solve that
-    is not affine in dl, S measured wrong, the passes for the probes gone)."""
-    config = load_robot(HEAVY).replace("mpc", horizon=horizon)
+def _assert_float32_solves_exactly(config, tmp_path, cases, tol=5e-3):
+    """The generated float32 C calls each check sample (seed, index) `solved`, within ``tol`` N of
+    the hard QP's optimum (OSQP)."""
     g = generate(config, tmp_path / "mpc", GenerateOptions(float_type="float"))
     c = CompiledSolver(g.out_dir)
     prob = g.data.prob
@@ -123,7 +106,18 @@ def test_float32_solves_the_last_capped_samples(horizon, cases, tmp_path):
         exact = _osqp_exact(qp, *qp.vectors(inst.x0, inst.ref))
         assert info.status_name == "solved", (seed, index, info.iterations)
         U = c.input_sequence().ravel() - np.tile(prob.u_trim, prob.horizon)
-        assert np.abs(U - exact[0]).max() <= 5e-3, (seed, index)
+        assert np.abs(U - exact[0]).max() <= tol, (seed, index)
+
+
+@pytest.mark.parametrize("horizon, cases", [(10, ((0, 1), (33, 113))), (20, ((33, 113), (33, 175)))])
+def test_float32_solves_the_last_capped_samples(horizon, cases, tmp_path):
+    """The generated float32 C on heavy_saw: the last check samples that ran to the cap with the CG
+    (issue 10: H = 10 seed 0 #1 and seed 33 #113, H = 20 seed 33 #113 and #175; on H = 10 #1 five
+    active rate rows, S's eigenvalues 7.9e-4 and 5e-7..5e-6, the CG stalling at a mismatch of 1e-5
+    on float32's noise) are `solved`, each the hard QP's optimum within the float32 bar's half
+    (5e-3 N; measured 2e-4 N).  Would catch the CG's stall coming back (a correction solve that
+    is not affine in dl, S measured wrong, the passes for the probes gone)."""
+    _assert_float32_solves_exactly(load_robot(HEAVY).replace("mpc", horizon=horizon), tmp_path, cases)
 
 
 def test_float32_fixed_input_sign_not_at_the_state_rows_scale(generated_float, solver_float):

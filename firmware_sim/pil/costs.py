@@ -143,7 +143,7 @@ def fit_costs(horizons, instructions, iterations, passes, full=None) -> dict:
     big = size >= MARGIN_WORK
     return {"fixed": [float(coef[0]), float(coef[1])], "per_iteration": [float(coef[2]), float(coef[3])],
             "per_pass": [float(coef[4]), float(coef[5])], "mean_pass": [float(mean_pass[0]), float(mean_pass[1])],
-            "horizons": sorted(int(h) for h in set(H)), "solves": int(len(ins)), "full_pass_solves": int(full_pass.sum()),
+            "horizons": sorted(int(h) for h in set(H)), "solves": int(len(ins)),
             "max_rel_error": float(max(0.0, over[big].max() if big.any() else over.max())),
             "rms_rel_error": float(np.sqrt(np.mean(over ** 2))),
             "iterations_range": [int(its.min()), int(its.max())]}
@@ -243,8 +243,8 @@ def main(argv: list[str] | None = None) -> int:
                 target = get_target(name)
                 ins, its, pas, full, hs, sizes = [], [], [], [], [], set()
                 for r, config in enumerate(configs):
+                    say(f"robot {config.source}")
                     for h in horizons:
-                        say(f"robot {config.source or 'the shipped pruning robot'}")
                         i, k, n, f, size = measure(config, name, h, target.float, args.samples,
                                                 Path(work) / name / f"r{r}", say)
                         ins.append(i)
